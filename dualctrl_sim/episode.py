@@ -1,0 +1,97 @@
+"""Algorithm 1 of the paper: policy -> truth -> observation -> UKF, for one episode.
+
+Randomness: the episode's streams derive from ``SeedSequence(seed, spawn_key=(episode,))``:
+initial conditions, truth noise and planner noise are separate children, so changing the
+planner never changes the world's noise and the same seed gives the same result bit for bit.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from dualctrl_sim.model import N_HYPER
+from dualctrl_sim.policies import PolicySetup
+from dualctrl_sim.problem import BoxPushProblem
+from dualctrl_sim.results import EpisodeResult
+from dualctrl_sim.scenario import Scenario
+from dualctrl_sim.truth import make_truth
+from dualctrl_sim.ukf import divergence_statistic
+from planners.base import GaussianBelief
+
+STREAMS = ("initial", "truth", "planner")
+
+
+def episode_streams(seed: int, episode: int) -> dict[str, np.random.Generator]:
+    """Independent generators of one episode, named by what they drive."""
+    children = np.random.SeedSequence(seed, spawn_key=(episode,)).spawn(len(STREAMS))
+    return {
+        name: np.random.default_rng(child) for name, child in zip(STREAMS, children, strict=True)
+    }
+
+
+def run_episode(scenario: Scenario, policy: PolicySetup, episode: int = 0) -> EpisodeResult:
+    """Run one closed-loop episode and return its per-step record and summary."""
+    rngs = episode_streams(scenario.seed, episode)
+    problem = BoxPushProblem(scenario)  # scoring only: reward of the true state
+    ukf = scenario.make_ukf(noise_factor=policy.filter_noise_factor)
+    truth = make_truth(scenario)
+    xi0 = scenario.draw_initial_hyperstate(rngs["initial"])
+    belief = scenario.initial_belief(xi0, rngs["initial"])
+    truth.reset(rngs["truth"], xi0)
+    policy.planner.reset()
+
+    steps = scenario.steps
+    true_xi = np.empty((steps + 1, N_HYPER))
+    means = np.empty((steps + 1, N_HYPER))
+    covs = np.empty((steps + 1, N_HYPER, N_HYPER))
+    actions = np.empty((steps, 3))
+    rewards = np.empty(steps)
+    observations = np.empty((steps, 9))
+    decision_s = np.empty(steps)
+    divergence = np.empty(steps + 1)
+    repairs = np.zeros(steps, dtype=np.int64)
+    fallbacks = 0
+    zero_cov = np.zeros((N_HYPER, N_HYPER))
+
+    def record_belief(k: int) -> None:
+        true_xi[k] = truth.state()
+        means[k] = belief.mean
+        covs[k] = belief.cov
+        divergence[k] = divergence_statistic(true_xi[k] - belief.mean, belief.cov)
+
+    record_belief(0)
+    for t in range(steps):
+        seen = GaussianBelief(true_xi[t].copy(), zero_cov) if policy.observes_truth else belief
+        t0 = time.perf_counter()
+        u, info = policy.planner.act(seen, rngs["planner"])
+        decision_s[t] = time.perf_counter() - t0
+        fallbacks += int(bool(info.get("fallback", False)))
+        u = np.asarray(u, dtype=float)
+        if u.shape != (3,) or not np.all(np.isfinite(u)):
+            raise ValueError(f"planner {policy.name!r} returned an invalid input {u!r} at step {t}")
+        u = np.clip(u, problem.u_low, problem.u_high)
+        actions[t] = u
+        rewards[t] = problem.reward_of_state(true_xi[t], u)
+        observations[t] = truth.step(u)
+        step = ukf.step(belief, u, observations[t])
+        belief = step.belief
+        repairs[t] = step.repairs
+        record_belief(t + 1)
+
+    return EpisodeResult(
+        planner=policy.name,
+        scenario=scenario,
+        episode=episode,
+        true_hyperstate=true_xi,
+        belief_mean=means,
+        belief_cov=covs,
+        action=actions,
+        reward=rewards,
+        observation=observations,
+        decision_time_s=decision_s,
+        divergence_stat=divergence,
+        ukf_repairs=repairs,
+        planner_fallbacks=fallbacks,
+    )

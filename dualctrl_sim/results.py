@@ -1,0 +1,119 @@
+"""An episode's record (per-step arrays) and summary, and their atomic serialisation."""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from dataclasses import dataclass
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from dualctrl_sim.model import N_STATE, PARAM_NAMES, PX, PY, VX, VY
+from dualctrl_sim.scenario import Scenario
+from dualctrl_sim.ukf import DIVERGENCE_SIGMAS
+
+VERSIONED = ("dualctrl", "numpy", "scipy", "numba", "osqp", "filterpy", "mujoco")
+
+
+def package_versions() -> dict[str, str]:
+    """Versions of the packages that shape a result."""
+    out = {}
+    for name in VERSIONED:
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            out[name] = "absent"
+    return out
+
+
+@dataclass(frozen=True)
+class EpisodeResult:
+    """Per-step arrays of one episode; index ``k`` of state-like arrays is before step ``k``
+    (``steps + 1`` rows), action-like arrays have ``steps`` rows."""
+
+    planner: str
+    scenario: Scenario
+    episode: int
+    true_hyperstate: np.ndarray
+    belief_mean: np.ndarray
+    belief_cov: np.ndarray
+    action: np.ndarray
+    reward: np.ndarray
+    observation: np.ndarray
+    decision_time_s: np.ndarray
+    divergence_stat: np.ndarray
+    ukf_repairs: np.ndarray
+    planner_fallbacks: int
+
+    @property
+    def param_abs_error(self) -> np.ndarray:
+        """|true - estimated| of the 5 parameters at every step, shape (steps + 1, 5)."""
+        return np.abs(self.true_hyperstate[:, N_STATE:] - self.belief_mean[:, N_STATE:])
+
+    def summary(self) -> dict[str, Any]:
+        """The headline numbers (JSON-serialisable)."""
+        final = self.true_hyperstate[-1]
+        err = self.param_abs_error
+        return {
+            "planner": self.planner,
+            "truth": self.scenario.truth,
+            "seed": self.scenario.seed,
+            "episode": self.episode,
+            "steps": self.scenario.steps,
+            "total_reward": float(self.reward.sum()),
+            "rewards": self.reward.tolist(),
+            "final_position_error": float(np.hypot(final[PX], final[PY])),
+            "final_speed": float(np.hypot(final[VX], final[VY])),
+            "param_abs_error_final": dict(zip(PARAM_NAMES, err[-1].tolist(), strict=True)),
+            "param_abs_error_mean": float(err.mean()),
+            "ukf_diverged": bool(np.any(self.divergence_stat > DIVERGENCE_SIGMAS)),
+            "ukf_divergence_stat_max": float(self.divergence_stat.max()),
+            "ukf_repairs": int(self.ukf_repairs.sum()),
+            "planner_fallbacks": int(self.planner_fallbacks),
+            "decision_time_ms_median": float(np.median(self.decision_time_s) * 1e3),
+            "decision_time_ms_max": float(self.decision_time_s.max() * 1e3),
+            "scenario": self.scenario.to_dict(),
+            "versions": package_versions(),
+        }
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """The per-step arrays by name (what ``arrays.npz`` holds)."""
+        return {
+            "true_hyperstate": self.true_hyperstate,
+            "belief_mean": self.belief_mean,
+            "belief_cov": self.belief_cov,
+            "action": self.action,
+            "reward": self.reward,
+            "observation": self.observation,
+            "decision_time_s": self.decision_time_s,
+            "divergence_stat": self.divergence_stat,
+            "ukf_repairs": self.ukf_repairs,
+            "param_abs_error": self.param_abs_error,
+        }
+
+    def save(self, out_dir: str | Path) -> dict[str, Path]:
+        """Write ``summary.json`` and ``arrays.npz`` into ``out_dir``, each atomically."""
+        out_dir = Path(out_dir)
+        out_dir.mkdir(parents=True, exist_ok=True)
+        summary = json.dumps(self.summary(), indent=2).encode()
+        paths = {"summary": out_dir / "summary.json", "arrays": out_dir / "arrays.npz"}
+        write_atomic(paths["arrays"], lambda fh: np.savez_compressed(fh, **self.arrays()))
+        write_atomic(paths["summary"], lambda fh: fh.write(summary))
+        return paths
+
+
+def write_atomic(path: Path, write) -> None:
+    """Write a file through ``write(binary_file)`` to a temp file, then rename it into place,
+    so a reader never sees a half-written file."""
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            write(fh)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise

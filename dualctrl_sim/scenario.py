@@ -1,0 +1,275 @@
+"""The scenario: every setting of one episode, as a validated frozen dataclass (TOML-loadable).
+
+Defaults follow the paper where it says, the authors' code where the paper is silent or
+contradicts itself (see docs/FIDELITY.md). The initial-state distribution, which the paper
+only calls "random", defaults to the authors' fixed start (all ones: position (1, 1), angle
+1 rad, velocities 1) with a per-component standard deviation knob.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from dualctrl_sim.model import N_HYPER, N_OBS, N_PARAM, N_STATE, REWARD_PRESETS, RewardWeights
+from dualctrl_sim.ukf import BACKENDS, UKF, UKFSettings
+from planners.base import GaussianBelief
+
+TRUTHS = ("linear",)
+
+
+class ConfigError(ValueError):
+    """A user-supplied setting is unknown or invalid (reported as one line, exit code 2)."""
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """All settings of an episode. Noise levels are variances per step."""
+
+    seed: int = 0
+    steps: int = 50
+    dt: float = 0.1
+    u_max: float = 5.0
+    truth: str = "linear"
+    # Process noise variance on every hyperstate component (the paper's noise axis); the
+    # parameters drift by the same amount times ``param_drift_factor`` (paper: 1).
+    process_noise: float = 0.01
+    param_drift_factor: float = 1.0
+    # Parameter truncation: every parameter >= param_lower_bound; friction <= friction_max.
+    param_lower_bound: float = 0.0625
+    friction_max: float = 3.0
+    # Initial parameters ~ N(param_prior_mean, param_prior_var) truncated; the filter's prior.
+    param_prior_mean: float = 1.0
+    param_prior_var: float = 0.5
+    # Initial physical state ~ N(init_state_mean, diag(init_state_std^2)).
+    init_state_mean: tuple[float, ...] = (1.0, 1.0, 1.0, 1.0, 1.0, 1.0)
+    init_state_std: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    # The filter's initial state estimate is off by N(0, belief_state_var) per component.
+    belief_state_var: float = 0.5
+    meas_noise: float = 0.0  # the truth's measurement noise variance (paper: none)
+    filter_meas_noise: float = 1e-6  # the filter's R (authors' code: 1e-6)
+    reward_position: float = REWARD_PRESETS["code"][0]
+    reward_velocity: float = REWARD_PRESETS["code"][1]
+    reward_input: float = REWARD_PRESETS["code"][2]
+    ukf_alpha: float = 0.9
+    ukf_beta: float = 2.0
+    ukf_kappa: float = 0.0
+    ukf_backend: str = "fast"
+    mpc_horizon: int = 12
+    cautious_noise_factor: float = 2.0  # mpc-cautious: the filter's process noise x factor
+    terminal_cov_trace: float = field(default=1000.0)  # a belief this uncertain is terminal
+
+    def __post_init__(self) -> None:
+        _validate(self)
+
+    # -- derived objects -------------------------------------------------------------------
+
+    @property
+    def reward_weights(self) -> RewardWeights:
+        """The reward weights as a RewardWeights object."""
+        return RewardWeights(self.reward_position, self.reward_velocity, self.reward_input)
+
+    @property
+    def param_lower(self) -> np.ndarray:
+        """Lower truncation bound of each parameter."""
+        return np.full(N_PARAM, self.param_lower_bound)
+
+    @property
+    def param_upper(self) -> np.ndarray:
+        """Upper truncation bound of each parameter (only friction is capped)."""
+        upper = np.full(N_PARAM, np.inf)
+        upper[1] = self.friction_max
+        return upper
+
+    @property
+    def u_bound(self) -> np.ndarray:
+        """Per-input magnitude bound."""
+        return np.full(3, self.u_max)
+
+    def process_cov(self, factor: float = 1.0) -> np.ndarray:
+        """Process noise covariance of the hyperstate (parameters drift by the same)."""
+        diag = np.concatenate(
+            [
+                np.full(N_STATE, self.process_noise),
+                np.full(N_PARAM, self.process_noise * self.param_drift_factor),
+            ]
+        )
+        return np.diag(diag * factor)
+
+    def make_ukf(self, backend: str | None = None, noise_factor: float = 1.0) -> UKF:
+        """The scenario's filter; ``noise_factor`` inflates its process noise (cautious MPC)."""
+        return UKF(
+            self.dt,
+            self.process_cov(noise_factor),
+            self.filter_meas_noise * np.eye(N_OBS),
+            self.param_lower,
+            self.param_upper,
+            UKFSettings(self.ukf_alpha, self.ukf_beta, self.ukf_kappa),
+            backend or self.ukf_backend,
+        )
+
+    # -- initial conditions ----------------------------------------------------------------
+
+    def draw_initial_hyperstate(self, rng: np.random.Generator) -> np.ndarray:
+        """The true initial hyperstate: state from the initial-state distribution, parameters
+        from the truncated prior."""
+        state = np.asarray(self.init_state_mean) + np.asarray(
+            self.init_state_std
+        ) * rng.standard_normal(N_STATE)
+        params = self.param_prior_mean + math.sqrt(self.param_prior_var) * rng.standard_normal(
+            N_PARAM
+        )
+        params = np.clip(params, self.param_lower, self.param_upper)
+        return np.concatenate([state, params])
+
+    def initial_belief(
+        self, true_hyperstate: np.ndarray, rng: np.random.Generator
+    ) -> GaussianBelief:
+        """The filter's prior: state estimate off by N(0, belief_state_var), parameters at the
+        prior mean; covariance diag(belief_state_var, param_prior_var)."""
+        mean = np.empty(N_HYPER)
+        mean[:N_STATE] = true_hyperstate[:N_STATE] + math.sqrt(
+            self.belief_state_var
+        ) * rng.standard_normal(N_STATE)
+        mean[N_STATE:] = self.param_prior_mean
+        cov = np.diag(
+            np.concatenate(
+                [np.full(N_STATE, self.belief_state_var), np.full(N_PARAM, self.param_prior_var)]
+            )
+        )
+        return GaussianBelief(mean, cov)
+
+    # -- I/O -------------------------------------------------------------------------------
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain dict of every field (JSON/TOML friendly)."""
+        return {
+            f.name: (list(v) if isinstance(v := getattr(self, f.name), tuple) else v)
+            for f in dataclasses.fields(self)
+        }
+
+    def replace(self, **changes: Any) -> Scenario:
+        """A copy with some fields changed (validated like any user input)."""
+        return build_scenario(self.to_dict() | changes)
+
+
+# ---------------------------------------------------------------------------------------
+# Construction from user input, with one-line errors.
+# ---------------------------------------------------------------------------------------
+
+_FIELDS = {f.name: f for f in dataclasses.fields(Scenario)}
+
+
+def _coerce(name: str, value: Any) -> Any:
+    """Convert a TOML/CLI value to the field's type, or raise ConfigError."""
+    default = _FIELDS[name].default
+    if isinstance(default, bool):
+        if not isinstance(value, bool):
+            raise ConfigError(f"{name}: expected true or false, got {value!r}")
+        return value
+    if isinstance(default, int):
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{name}: expected an integer, got {value!r}")
+        return value
+    if isinstance(default, float):
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ConfigError(f"{name}: expected a number, got {value!r}")
+        return float(value)
+    if isinstance(default, str):
+        if not isinstance(value, str):
+            raise ConfigError(f"{name}: expected a string, got {value!r}")
+        return value
+    if isinstance(default, tuple):
+        if not isinstance(value, list | tuple) or len(value) != len(default):
+            raise ConfigError(f"{name}: expected a list of {len(default)} numbers, got {value!r}")
+        if not all(isinstance(v, int | float) and not isinstance(v, bool) for v in value):
+            raise ConfigError(f"{name}: expected a list of {len(default)} numbers, got {value!r}")
+        return tuple(float(v) for v in value)
+    raise ConfigError(f"{name}: unsupported setting")  # pragma: no cover - all fields typed
+
+
+def build_scenario(values: dict[str, Any]) -> Scenario:
+    """A Scenario from a flat dict of settings (TOML keys or CLI options).
+
+    ``reward_preset = "code" | "paper"`` expands to the three reward weights; giving both a
+    preset and explicit weights is an error, as is any unknown key.
+    """
+    values = dict(values)
+    preset = values.pop("reward_preset", None)
+    if preset is not None:
+        if preset not in REWARD_PRESETS:
+            raise ConfigError(
+                f"reward_preset: expected one of {sorted(REWARD_PRESETS)}, got {preset!r}"
+            )
+        clash = [k for k in ("reward_position", "reward_velocity", "reward_input") if k in values]
+        if clash:
+            raise ConfigError(f"reward_preset and {clash[0]} both given; use one or the other")
+        pos, vel, inp = REWARD_PRESETS[preset]
+        values |= {"reward_position": pos, "reward_velocity": vel, "reward_input": inp}
+    unknown = sorted(set(values) - set(_FIELDS))
+    if unknown:
+        raise ConfigError(
+            f"unknown setting {unknown[0]!r} (known: {', '.join(sorted(_FIELDS))}, reward_preset)"
+        )
+    return Scenario(**{k: _coerce(k, v) for k, v in values.items()})
+
+
+def load_toml(path: str | Path) -> dict[str, Any]:
+    """The settings of a TOML file as a flat dict (one clear error if it cannot be read)."""
+    path = Path(path)
+    try:
+        with path.open("rb") as fh:
+            data = tomllib.load(fh)
+    except FileNotFoundError:
+        raise ConfigError(f"config file not found: {path}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: invalid TOML: {exc}") from None
+    nested = [k for k, v in data.items() if isinstance(v, dict)]
+    if nested:
+        raise ConfigError(
+            f"{path}: unknown table [{nested[0]}]; scenario settings are top-level keys"
+        )
+    return data
+
+
+def _validate(s: Scenario) -> None:
+    def positive(name: str) -> None:
+        value = getattr(s, name)
+        if not (math.isfinite(value) and value > 0):
+            raise ConfigError(f"{name}: must be a positive number, got {value!r}")
+
+    def non_negative(name: str) -> None:
+        value = getattr(s, name)
+        if not (math.isfinite(value) and value >= 0):
+            raise ConfigError(f"{name}: must be a non-negative number, got {value!r}")
+
+    for name in ("dt", "u_max", "param_prior_var", "filter_meas_noise", "ukf_alpha",
+                 "cautious_noise_factor", "terminal_cov_trace", "friction_max"):  # fmt: skip
+        positive(name)
+    for name in ("process_noise", "param_drift_factor", "param_lower_bound", "belief_state_var",
+                 "meas_noise", "reward_position", "reward_velocity", "reward_input"):  # fmt: skip
+        non_negative(name)
+    if s.steps < 1:
+        raise ConfigError(f"steps: must be at least 1, got {s.steps}")
+    if s.mpc_horizon < 1:
+        raise ConfigError(f"mpc_horizon: must be at least 1, got {s.mpc_horizon}")
+    if s.seed < 0:
+        raise ConfigError(f"seed: must be non-negative, got {s.seed}")
+    if s.truth not in TRUTHS:
+        raise ConfigError(f"truth: expected one of {list(TRUTHS)}, got {s.truth!r}")
+    if s.ukf_backend not in BACKENDS:
+        raise ConfigError(f"ukf_backend: expected one of {list(BACKENDS)}, got {s.ukf_backend!r}")
+    if s.param_lower_bound >= s.friction_max:
+        raise ConfigError("param_lower_bound must be below friction_max")
+    if any(v < 0 or not math.isfinite(v) for v in s.init_state_std):
+        raise ConfigError(
+            f"init_state_std: must be non-negative numbers, got {list(s.init_state_std)}"
+        )
+    if not all(math.isfinite(v) for v in s.init_state_mean):
+        raise ConfigError(f"init_state_mean: must be finite numbers, got {list(s.init_state_mean)}")

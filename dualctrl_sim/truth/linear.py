@@ -1,0 +1,35 @@
+"""The paper's own model as the world: Euler-stepped dynamics with process noise on all 11
+hyperstate components and truncated parameters."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from dualctrl_sim.model import f_compiled, h_compiled
+from dualctrl_sim.scenario import Scenario
+from dualctrl_sim.truth.base import HyperstateNoise
+
+
+class LinearTruth:
+    """``xi' = f(xi, u) + w`` (parameters truncated), observed through ``h(xi', u)``."""
+
+    def __init__(self, scenario: Scenario) -> None:
+        self._dt = scenario.dt
+        self._noise = HyperstateNoise(scenario)
+        self._xi = np.zeros(11)
+        self._rng = np.random.default_rng(0)
+
+    def reset(self, rng: np.random.Generator, initial: np.ndarray) -> None:
+        """Start from ``initial``; ``rng`` drives the process and sensor noise."""
+        self._rng = rng
+        self._xi = np.array(initial, dtype=float)
+
+    def step(self, u: np.ndarray) -> np.ndarray:
+        """One control period; the observation ``h(xi', u)`` of the new state."""
+        u = np.asarray(u, dtype=float)
+        self._xi = self._noise.perturb(f_compiled(self._xi, u, self._dt), self._rng)
+        return self._noise.observe(h_compiled(self._xi, u), self._rng)
+
+    def state(self) -> np.ndarray:
+        """The true hyperstate (a copy)."""
+        return self._xi.copy()

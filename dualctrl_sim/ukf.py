@@ -1,0 +1,429 @@
+"""The unscented Kalman filter over the hyperstate, with two interchangeable backends.
+
+``fast`` (default) is one allocation-light numba kernel for predict + update; ``filterpy``
+runs ``filterpy.kalman.UnscentedKalmanFilter`` on the same model and is the reference the
+fast path is tested against. Both use Merwe's scaled sigma points and filterpy's order of
+operations (sigma points redrawn from the predicted mean and covariance before the
+measurement update), and share one compiled post-processing step:
+
+- sigma points evaluated with their parameters truncated to the bounds (the model is
+  only defined there),
+- parameter means truncated to the parameter bounds (the paper's lower bound),
+- covariance symmetrised, and repaired to the nearest symmetric positive definite matrix
+  (eigenvalues floored) when its Cholesky factorisation fails; repairs are counted.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+from numba import njit
+
+from dualctrl_sim.model import (
+    N_HYPER,
+    N_OBS,
+    clip_parameters_into,
+    f_compiled,
+    f_trig_into,
+    h_compiled,
+    h_trig_into,
+)
+from planners.base import GaussianBelief
+
+# Eigenvalue floor of a repaired covariance, relative to its largest eigenvalue.
+PD_REPAIR_RELATIVE_FLOOR = 1e-10
+PD_REPAIR_ABSOLUTE_FLOOR = 1e-12
+# The paper's divergence criterion: an eigen-rotated error beyond this many sigmas.
+DIVERGENCE_SIGMAS = 5.0
+BACKENDS = ("fast", "filterpy")
+# Reassociation lets the compiler vectorise the small reductions; NaN/inf semantics are kept
+# (the Cholesky test relies on them).
+_FAST = {"reassoc", "contract", "nsz"}
+
+
+@dataclass(frozen=True)
+class UKFSettings:
+    """Merwe scaled sigma point parameters (the authors' values: alpha 0.9, beta 2, kappa 0)."""
+
+    alpha: float = 0.9
+    beta: float = 2.0
+    kappa: float = 0.0
+
+    def weights(self, n: int) -> tuple[np.ndarray, np.ndarray, float]:
+        """Mean weights, covariance weights and the sigma-point scale sqrt(n + lambda)."""
+        lam = self.alpha**2 * (n + self.kappa) - n
+        wm = np.full(2 * n + 1, 0.5 / (n + lam))
+        wc = wm.copy()
+        wm[0] = lam / (n + lam)
+        wc[0] = lam / (n + lam) + (1.0 - self.alpha**2 + self.beta)
+        return wm, wc, math.sqrt(n + lam)
+
+
+class UKFStep(NamedTuple):
+    """One filter step's result."""
+
+    belief: GaussianBelief
+    repairs: int
+
+
+# ----------------------------------------------------------------------------------------
+# Compiled linear-algebra helpers (11x11 and 9x9: hand loops beat LAPACK call overhead).
+# ----------------------------------------------------------------------------------------
+
+
+@njit(cache=True, fastmath=_FAST)
+def cholesky_lower_into(a: np.ndarray, out: np.ndarray) -> bool:
+    """Lower Cholesky factor of ``a`` into ``out``; False when ``a`` is not positive definite."""
+    n = a.shape[0]
+    for j in range(n):
+        d = a[j, j]
+        for k in range(j):
+            d -= out[j, k] * out[j, k]
+        if not d > 0.0:  # also catches NaN
+            return False
+        d = math.sqrt(d)
+        out[j, j] = d
+        for i in range(j + 1, n):
+            s = a[i, j]
+            for k in range(j):
+                s -= out[i, k] * out[j, k]
+            out[i, j] = s / d
+        for i in range(j):
+            out[i, j] = 0.0
+    return True
+
+
+@njit(cache=True)
+def repair_to_spd(a: np.ndarray) -> None:
+    """Replace symmetric ``a`` (in place) by the nearest SPD matrix with floored eigenvalues."""
+    n = a.shape[0]
+    for i in range(n):
+        for j in range(n):
+            if not np.isfinite(a[i, j]):
+                a[i, j] = 0.0
+    w, v = np.linalg.eigh(0.5 * (a + a.T))
+    top = max(w.max(), 0.0)
+    floor = max(PD_REPAIR_RELATIVE_FLOOR * top, PD_REPAIR_ABSOLUTE_FLOOR)
+    for k in range(n):
+        if w[k] < floor:
+            w[k] = floor
+    for i in range(n):
+        for j in range(n):
+            s = 0.0
+            for k in range(n):
+                s += v[i, k] * w[k] * v[j, k]
+            a[i, j] = s
+    for i in range(n):
+        for j in range(i + 1, n):
+            s = 0.5 * (a[i, j] + a[j, i])
+            a[i, j] = s
+            a[j, i] = s
+
+
+@njit(cache=True, fastmath=_FAST)
+def factor_or_repair(cov: np.ndarray, chol: np.ndarray) -> int:
+    """Cholesky-factor ``cov`` into ``chol``, repairing ``cov`` first if needed; the repair
+    count (0 or 1)."""
+    if cholesky_lower_into(cov, chol):
+        return 0
+    repair_to_spd(cov)
+    if not cholesky_lower_into(cov, chol):  # floored eigenvalues can still round below zero
+        for i in range(cov.shape[0]):
+            cov[i, i] += PD_REPAIR_ABSOLUTE_FLOOR * 10.0
+        cholesky_lower_into(cov, chol)
+    return 1
+
+
+@njit(cache=True, fastmath=_FAST)
+def finalise_belief(mean: np.ndarray, cov: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> int:
+    """Truncate the parameter means, symmetrise and, if needed, repair ``cov`` (in place);
+    returns the number of repairs (0 or 1)."""
+    for i in range(5):
+        v = mean[6 + i]
+        if v < lower[i]:
+            v = lower[i]
+        elif v > upper[i]:
+            v = upper[i]
+        mean[6 + i] = v
+    n = cov.shape[0]
+    for i in range(n):
+        for j in range(i + 1, n):
+            s = 0.5 * (cov[i, j] + cov[j, i])
+            cov[i, j] = s
+            cov[j, i] = s
+    chol = np.empty((n, n))
+    return factor_or_repair(cov, chol)
+
+
+@njit(cache=True, fastmath=_FAST)
+def _sigma_points_into(
+    mean: np.ndarray, chol: np.ndarray, gamma: float, sigmas: np.ndarray
+) -> None:
+    n = mean.shape[0]
+    for k in range(n):
+        sigmas[0, k] = mean[k]
+    for i in range(n):
+        for k in range(n):
+            d = gamma * chol[k, i]
+            sigmas[1 + i, k] = mean[k] + d
+            sigmas[1 + n + i, k] = mean[k] - d
+
+
+@njit(cache=True, fastmath=_FAST)
+def _weighted_mean(points: np.ndarray, w: np.ndarray) -> np.ndarray:
+    out = np.zeros(points.shape[1])
+    for i in range(points.shape[0]):
+        for k in range(points.shape[1]):
+            out[k] += w[i] * points[i, k]
+    return out
+
+
+@njit(cache=True, fastmath=_FAST)
+def _deviations_into(
+    points: np.ndarray, centre: np.ndarray, w: np.ndarray, dev: np.ndarray, wdev: np.ndarray
+) -> None:
+    """Deviations from ``centre``, stored transposed (component-major) for fast reductions."""
+    for i in range(points.shape[0]):
+        for k in range(points.shape[1]):
+            d = points[i, k] - centre[k]
+            dev[k, i] = d
+            wdev[k, i] = w[i] * d
+
+
+@njit(cache=True, fastmath=_FAST)
+def _weighted_outer_into(wdev_a: np.ndarray, dev_b: np.ndarray, out: np.ndarray) -> None:
+    """``out[a, b] = sum_i wdev_a[a, i] dev_b[b, i]`` (a weighted covariance)."""
+    for a in range(wdev_a.shape[0]):
+        for b in range(dev_b.shape[0]):
+            s = 0.0
+            for i in range(wdev_a.shape[1]):
+                s += wdev_a[a, i] * dev_b[b, i]
+            out[a, b] = s
+
+
+@njit(cache=True, fastmath=_FAST)
+def _map_sigma_points(
+    sig: np.ndarray,
+    u: np.ndarray,
+    dt: float,
+    lower: np.ndarray,
+    upper: np.ndarray,
+    observe: bool,
+    out: np.ndarray,
+) -> None:
+    """``f`` (or ``h`` when ``observe``) on every sigma point with its parameters truncated
+    to their bounds: the model is only defined there (a sigma point of the paper's prior
+    variance 0.5 reaches negative masses). Only a few sigma points move the angle, so the
+    central point's trigonometry is reused for the others."""
+    point = np.empty(sig.shape[1])
+    th0 = sig[0, 2]
+    c0, s0 = math.cos(th0), math.sin(th0)
+    for i in range(sig.shape[0]):
+        for k in range(sig.shape[1]):
+            point[k] = sig[i, k]
+        clip_parameters_into(point, lower, upper)
+        th = point[2]
+        c, s = (c0, s0) if th == th0 else (math.cos(th), math.sin(th))
+        if observe:
+            h_trig_into(point, u, c, s, out[i])
+        else:
+            f_trig_into(point, u, dt, c, s, out[i])
+
+
+@njit(cache=True, fastmath=_FAST)
+def ukf_step(
+    mean: np.ndarray,
+    cov: np.ndarray,
+    u: np.ndarray,
+    z: np.ndarray,
+    dt: float,
+    q: np.ndarray,
+    r: np.ndarray,
+    wm: np.ndarray,
+    wc: np.ndarray,
+    gamma: float,
+    lower: np.ndarray,
+    upper: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, int]:
+    """One UKF predict + update: the new mean, covariance and the number of repairs.
+    The inputs are not modified (a non-PD ``cov`` is repaired on a copy)."""
+    n = mean.shape[0]
+    nz = z.shape[0]
+    ns = 2 * n + 1
+    repairs = 0
+    chol = np.empty((n, n))
+    sig = np.empty((ns, n))
+    sig_f = np.empty((ns, n))
+    sig_h = np.empty((ns, nz))
+
+    # Predict: propagate sigma points of the prior through f.
+    if not cholesky_lower_into(cov, chol):
+        repairs += factor_or_repair(cov.copy(), chol)
+    _sigma_points_into(mean, chol, gamma, sig)
+    _map_sigma_points(sig, u, dt, lower, upper, False, sig_f)
+    x_pred = _weighted_mean(sig_f, wm)
+    dev_x = np.empty((n, ns))
+    wdev_x = np.empty((n, ns))
+    _deviations_into(sig_f, x_pred, wc, dev_x, wdev_x)
+    p_pred = np.empty((n, n))
+    _weighted_outer_into(wdev_x, dev_x, p_pred)
+    for a in range(n):
+        for b in range(n):
+            p_pred[a, b] += q[a, b]
+
+    # Update: redraw sigma points from the prediction and pass them through h.
+    repairs += factor_or_repair(p_pred, chol)
+    _sigma_points_into(x_pred, chol, gamma, sig)
+    _map_sigma_points(sig, u, dt, lower, upper, True, sig_h)
+    z_pred = _weighted_mean(sig_h, wm)
+    dev_z = np.empty((nz, ns))
+    wdev_z = np.empty((nz, ns))
+    _deviations_into(sig_h, z_pred, wc, dev_z, wdev_z)
+    _deviations_into(sig, x_pred, wc, dev_x, wdev_x)
+    s_mat = np.empty((nz, nz))
+    _weighted_outer_into(wdev_z, dev_z, s_mat)
+    for a in range(nz):
+        for b in range(nz):
+            s_mat[a, b] += r[a, b]
+    p_xz = np.empty((n, nz))
+    _weighted_outer_into(wdev_x, dev_z, p_xz)
+
+    # Gain K = Pxz S^-1 through the Cholesky factor of S (solve S K^T = Pxz^T).
+    s_chol = np.empty((nz, nz))
+    repairs += factor_or_repair(s_mat, s_chol)
+    gain = np.empty((n, nz))
+    y = np.empty(nz)
+    for a in range(n):
+        for k in range(nz):  # forward substitution: L y = Pxz[a]
+            s = p_xz[a, k]
+            for j in range(k):
+                s -= s_chol[k, j] * y[j]
+            y[k] = s / s_chol[k, k]
+        for k in range(nz - 1, -1, -1):  # back substitution: L^T g = y
+            s = y[k]
+            for j in range(k + 1, nz):
+                s -= s_chol[j, k] * gain[a, j]
+            gain[a, k] = s / s_chol[k, k]
+
+    out_mean = np.empty(n)
+    out_cov = np.empty((n, n))
+    innov = np.empty(nz)
+    for k in range(nz):
+        innov[k] = z[k] - z_pred[k]
+    for a in range(n):
+        s = x_pred[a]
+        for k in range(nz):
+            s += gain[a, k] * innov[k]
+        out_mean[a] = s
+    # P = P_pred - K S K^T = P_pred - K Pxz^T (since K S = Pxz).
+    for a in range(n):
+        for b in range(n):
+            s = p_pred[a, b]
+            for k in range(nz):
+                s -= gain[a, k] * p_xz[b, k]
+            out_cov[a, b] = s
+    repairs += finalise_belief(out_mean, out_cov, lower, upper)
+    return out_mean, out_cov, repairs
+
+
+@njit(cache=True)
+def divergence_statistic(error: np.ndarray, cov: np.ndarray) -> float:
+    """The paper's divergence statistic: the largest component of the estimation error
+    rotated into the covariance's eigenbasis, in units of sqrt(eigenvalue)."""
+    w, v = np.linalg.eigh(cov)
+    worst = 0.0
+    for k in range(w.shape[0]):
+        proj = 0.0
+        for i in range(error.shape[0]):
+            proj += v[i, k] * error[i]
+        ratio = abs(proj) / math.sqrt(max(w[k], PD_REPAIR_ABSOLUTE_FLOOR))
+        if ratio > worst:
+            worst = ratio
+    return worst
+
+
+# ----------------------------------------------------------------------------------------
+# The filter object.
+# ----------------------------------------------------------------------------------------
+
+
+class UKF:
+    """UKF over the hyperstate for the paper's model with additive noise ``Q``, ``R``."""
+
+    def __init__(
+        self,
+        dt: float,
+        process_cov: np.ndarray,
+        meas_cov: np.ndarray,
+        param_lower: np.ndarray,
+        param_upper: np.ndarray,
+        settings: UKFSettings | None = None,
+        backend: str = "fast",
+    ) -> None:
+        if backend not in BACKENDS:
+            raise ValueError(f"unknown UKF backend {backend!r}; choose from {list(BACKENDS)}")
+        self.dt = float(dt)
+        self.q = np.array(process_cov, dtype=float)
+        self.r = np.array(meas_cov, dtype=float)
+        self.lower = np.array(param_lower, dtype=float)
+        self.upper = np.array(param_upper, dtype=float)
+        self.settings = settings or UKFSettings()
+        self.backend = backend
+        self.wm, self.wc, self.gamma = self.settings.weights(N_HYPER)
+        self._filterpy = _make_filterpy_filter(self) if backend == "filterpy" else None
+
+    def step(self, belief: GaussianBelief, u: np.ndarray, z: np.ndarray) -> UKFStep:
+        """Predict with input ``u`` and update with the observation ``z`` it produced."""
+        if self._filterpy is None:
+            mean, cov, repairs = ukf_step(
+                belief.mean, belief.cov, u, z, self.dt, self.q, self.r, self.wm, self.wc,
+                self.gamma, self.lower, self.upper,
+            )  # fmt: skip
+            return UKFStep(GaussianBelief(mean, cov), repairs)
+        return self._filterpy_step(
+            np.array(belief.mean, dtype=float), np.array(belief.cov, dtype=float), u, z
+        )
+
+    def _filterpy_step(
+        self, mean: np.ndarray, cov: np.ndarray, u: np.ndarray, z: np.ndarray
+    ) -> UKFStep:
+        repairs = factor_or_repair(cov, np.empty_like(cov))
+        kf = self._filterpy
+        kf.x = mean.copy()
+        kf.P = cov
+        kf.predict(u=u)
+        kf.update(z, u=u)
+        out_mean = np.array(kf.x, dtype=float)
+        out_cov = np.array(kf.P, dtype=float)
+        repairs += finalise_belief(out_mean, out_cov, self.lower, self.upper)
+        return UKFStep(GaussianBelief(out_mean, out_cov), repairs)
+
+
+def _make_filterpy_filter(ukf: UKF):
+    """A filterpy UKF on the compiled model, configured like the fast path."""
+    from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
+
+    points = MerweScaledSigmaPoints(
+        N_HYPER, alpha=ukf.settings.alpha, beta=ukf.settings.beta, kappa=ukf.settings.kappa
+    )
+    kf = UnscentedKalmanFilter(
+        dim_x=N_HYPER,
+        dim_z=N_OBS,
+        dt=ukf.dt,
+        hx=lambda x, u: h_compiled(_truncated(x, ukf), u),
+        fx=lambda x, dt, u: f_compiled(_truncated(x, ukf), u, dt),
+        points=points,
+    )
+    kf.Q = ukf.q.copy()
+    kf.R = ukf.r.copy()
+    return kf
+
+
+def _truncated(x: np.ndarray, ukf: UKF) -> np.ndarray:
+    """A copy of hyperstate ``x`` with its parameters truncated to the filter's bounds."""
+    out = np.array(x, dtype=float)
+    clip_parameters_into(out, ukf.lower, ukf.upper)
+    return out

@@ -1,0 +1,73 @@
+"""The problem protocol planners are written against, and the planner protocol itself.
+
+Planners know nothing of boxes: a problem hands them a Gaussian belief, an input box, a
+reward and (for MPC) a linear model with L1 weights at a given estimate. Anything that
+implements these protocols can be planned on, including a 1-D toy with a known answer.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, NamedTuple, Protocol, runtime_checkable
+
+import numpy as np
+
+
+class GaussianBelief(NamedTuple):
+    """A Gaussian belief ``N(mean, cov)`` over a problem's (hyper)state (a named tuple:
+    cheap to create in tree search's inner loop)."""
+
+    mean: np.ndarray
+    cov: np.ndarray
+
+
+@dataclass(frozen=True)
+class LinearL1Model:
+    """What certainty-equivalent MPC needs at one estimate: ``x' = A x + B u`` from ``x0``,
+    cost ``sum state_weights.|x| + input_weights.|u|``, inputs in ``[-u_max, u_max]``."""
+
+    a: np.ndarray
+    b: np.ndarray
+    x0: np.ndarray
+    state_weights: np.ndarray
+    input_weights: np.ndarray
+    u_max: np.ndarray
+
+
+class LinearisableProblem(Protocol):
+    """A problem MPC can plan on: a linear model with an L1 cost at a hyperstate estimate."""
+
+    def linear_model(self, estimate: np.ndarray) -> LinearL1Model:
+        """The linear model and cost at the estimate (a point of the problem's state space)."""
+        ...
+
+
+class BeliefMDP(Protocol):
+    """A belief MDP given by a generative model: ``G(b, u, rng) -> (b', r)``."""
+
+    u_low: np.ndarray
+    u_high: np.ndarray
+
+    def generate(
+        self, belief: GaussianBelief, u: np.ndarray, rng: np.random.Generator
+    ) -> tuple[GaussianBelief, float]:
+        """A successor belief drawn from ``T(. | b, u)`` and the reward of ``(b, u)``."""
+        ...
+
+    def reward(self, belief: GaussianBelief, u: np.ndarray) -> float:
+        """The reward of taking ``u`` in belief ``b``."""
+        ...
+
+
+@runtime_checkable
+class Planner(Protocol):
+    """A policy on beliefs. ``act`` returns the input and a dict of diagnostics (timings,
+    solver status, tree statistics); ``reset`` clears per-episode state."""
+
+    def act(self, belief: GaussianBelief, rng: np.random.Generator) -> tuple[np.ndarray, dict[str, Any]]:
+        """The input to apply for this belief."""
+        ...
+
+    def reset(self) -> None:
+        """Forget everything carried between decisions of one episode."""
+        ...

@@ -1,0 +1,86 @@
+"""The command line: outputs, user planners, and one-line errors with exit code 2."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+TESTS = Path(__file__).parent
+
+
+def dualctrl(*args, cwd=None):
+    env = os.environ | {"PYTHONPATH": str(TESTS)}
+    return subprocess.run(
+        [sys.executable, "-m", "dualctrl_sim.cli", *map(str, args)],
+        capture_output=True, text=True, env=env, cwd=cwd, timeout=300,
+    )  # fmt: skip
+
+
+def test_run_writes_summary_and_arrays(tmp_path):
+    out = tmp_path / "run"
+    p = dualctrl(
+        *("run", "--planner", "mpc-oracle", "--truth", "linear", "--steps", "50", "--seed", "0"),
+        *("--process-noise", "0", "--param-lower-bound", "0.0625", "--out", out),
+    )
+    assert p.returncode == 0, p.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    required = ["planner", "truth", "seed", "steps", "total_reward", "rewards"]
+    required += ["final_position_error", "final_speed", "param_abs_error_final"]
+    required += ["ukf_diverged", "decision_time_ms_median"]
+    assert set(required) <= set(summary)
+    assert summary["final_position_error"] < 0.1 and summary["final_speed"] < 0.1
+    arrays = np.load(out / "arrays.npz")
+    assert arrays["true_hyperstate"].shape == (51, 11)
+    assert "total reward" in p.stdout
+
+
+def test_config_file_and_user_planner(tmp_path):
+    cfg = tmp_path / "s.toml"
+    cfg.write_text('steps = 5\nreward_preset = "paper"\n')
+    p = dualctrl(
+        "run", "--config", cfg, "--planner", "user_planner:ConstantPush", "--out", tmp_path / "o"
+    )
+    assert p.returncode == 0, p.stderr
+    summary = json.loads((tmp_path / "o" / "summary.json").read_text())
+    assert summary["steps"] == 5 and summary["scenario"]["reward_velocity"] == 50.0
+    assert np.all(np.load(tmp_path / "o" / "arrays.npz")["action"] == [-1.0, 0.0, 0.0])
+
+
+@pytest.mark.parametrize(
+    ("toml", "args", "message"),
+    [
+        ("stepz = 3\n", [], "unknown setting 'stepz'"),
+        ("steps = -1\n", [], "steps: must be at least 1"),
+        ("steps = [\n", [], "invalid TOML"),
+        (None, ["--planner", "nope"], "unknown planner 'nope'"),
+        (None, ["--planner", "no_such_module:X"], "cannot import"),
+        (None, ["--process-noise", "abc"], "invalid float value"),
+        (None, ["--config", "/nonexistent.toml"], "config file not found"),
+    ],
+)
+def test_bad_input_is_one_line_and_exit_2(tmp_path, toml, args, message):
+    extra = list(args)
+    if toml is not None:
+        cfg = tmp_path / "bad.toml"
+        cfg.write_text(toml)
+        extra += ["--config", cfg]
+    out = tmp_path / "never"
+    p = dualctrl("run", *extra, "--out", out)
+    assert p.returncode == 2
+    lines = p.stderr.strip().splitlines()
+    assert len(lines) == 1 and message in lines[0], p.stderr
+    assert "Traceback" not in p.stderr
+    assert not out.exists()
+
+
+def test_bench_json(tmp_path):
+    out = tmp_path / "bench.json"
+    p = dualctrl("bench", "--quick", "--json", out)
+    assert p.returncode == 0, p.stderr
+    data = json.loads(out.read_text())
+    for key in ("ukf_fast_us", "ukf_filterpy_us", "ukf_speedup", "mpc_solve_us"):
+        assert data[key] > 0

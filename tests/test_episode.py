@@ -1,0 +1,60 @@
+"""Algorithm 1 end to end on the linear truth with the MPC policies."""
+
+import numpy as np
+
+from dualctrl_sim.episode import episode_streams, run_episode
+from dualctrl_sim.policies import build_policy
+from dualctrl_sim.scenario import Scenario
+
+TIMING_KEYS = ("decision_time_ms_median", "decision_time_ms_max")
+
+
+def untimed(summary):
+    return {k: v for k, v in summary.items() if k not in TIMING_KEYS}
+
+
+def test_oracle_without_noise_reaches_the_goal():
+    s = Scenario(process_noise=0.0)
+    result = run_episode(s, build_policy("mpc-oracle", s))
+    summary = result.summary()
+    assert summary["final_position_error"] < 0.1
+    assert summary["final_speed"] < 0.1
+    assert summary["planner_fallbacks"] == 0
+    assert np.all(np.abs(result.action) <= s.u_max + 1e-12)
+
+
+def test_same_seed_same_result_bit_for_bit():
+    s = Scenario(seed=3, steps=20)
+    a = run_episode(s, build_policy("mpc", s)).summary()
+    b = run_episode(s, build_policy("mpc", s)).summary()
+    assert untimed(a) == untimed(b)
+    c = run_episode(s.replace(seed=4), build_policy("mpc", s)).summary()
+    assert c["total_reward"] != a["total_reward"]
+
+
+def test_the_planner_does_not_change_the_worlds_draws():
+    s = Scenario(seed=5, steps=3)
+    a = run_episode(s, build_policy("mpc", s))
+    b = run_episode(s, build_policy("mpc-cautious", s))
+    np.testing.assert_array_equal(a.true_hyperstate[0], b.true_hyperstate[0])
+    np.testing.assert_array_equal(a.belief_mean[0], b.belief_mean[0])
+    streams = episode_streams(5, 0)
+    assert len({id(g) for g in streams.values()}) == 3
+
+
+def test_mpc_is_on_average_no_better_than_the_oracle():
+    totals = {"mpc": [], "mpc-oracle": []}
+    for seed in range(20):
+        s = Scenario(seed=seed, process_noise=0.01)
+        for name in totals:
+            totals[name].append(run_episode(s, build_policy(name, s)).summary()["total_reward"])
+    assert np.mean(totals["mpc"]) <= np.mean(totals["mpc-oracle"])
+
+
+def test_episode_arrays_are_consistent():
+    s = Scenario(steps=10)
+    r = run_episode(s, build_policy("mpc", s))
+    assert r.true_hyperstate.shape == (11, 11) and r.action.shape == (10, 3)
+    assert r.belief_cov.shape == (11, 11, 11)
+    assert r.summary()["total_reward"] == float(r.reward.sum())
+    assert np.all(r.true_hyperstate[:, 6:] >= s.param_lower_bound)

@@ -1,0 +1,73 @@
+"""Scenario validation and initial conditions."""
+
+import numpy as np
+import pytest
+
+from dualctrl_sim.scenario import ConfigError, Scenario, build_scenario, load_toml
+
+
+def test_defaults_follow_the_paper_and_code():
+    s = Scenario()
+    assert (s.dt, s.steps, s.u_max, s.mpc_horizon) == (0.1, 50, 5.0, 12)
+    assert (s.reward_position, s.reward_velocity, s.reward_input) == (50.0, 0.3, 2.5)
+    np.testing.assert_array_equal(np.diag(s.process_cov()), np.full(11, 0.01))
+
+
+def test_reward_preset_expands_and_clashes():
+    assert build_scenario({"reward_preset": "paper"}).reward_velocity == 50.0
+    with pytest.raises(ConfigError, match="both given"):
+        build_scenario({"reward_preset": "paper", "reward_input": 1.0})
+
+
+@pytest.mark.parametrize(
+    ("values", "message"),
+    [
+        ({"stepz": 3}, "unknown setting 'stepz'"),
+        ({"steps": 0}, "steps: must be at least 1"),
+        ({"steps": 2.5}, "steps: expected an integer"),
+        ({"process_noise": -1.0}, "process_noise: must be a non-negative"),
+        ({"process_noise": "high"}, "process_noise: expected a number"),
+        ({"truth": "reality"}, "truth: expected one of"),
+        ({"init_state_mean": [1, 2]}, "init_state_mean: expected a list of 6"),
+        ({"reward_preset": "best"}, "reward_preset: expected one of"),
+    ],
+)
+def test_bad_values_are_rejected_with_one_clear_message(values, message):
+    with pytest.raises(ConfigError, match=message):
+        build_scenario(values)
+
+
+def test_toml_loading(tmp_path):
+    good = tmp_path / "s.toml"
+    good.write_text("process_noise = 0.02\nsteps = 10\n")
+    assert build_scenario(load_toml(good)).process_noise == 0.02
+    bad = tmp_path / "bad.toml"
+    bad.write_text("steps = = 3\n")
+    with pytest.raises(ConfigError, match="invalid TOML"):
+        load_toml(bad)
+    with pytest.raises(ConfigError, match="not found"):
+        load_toml(tmp_path / "missing.toml")
+    table = tmp_path / "t.toml"
+    table.write_text("[mpc]\nhorizon = 3\n")
+    with pytest.raises(ConfigError, match=r"unknown table \[mpc\]"):
+        load_toml(table)
+
+
+def test_initial_parameters_are_truncated_and_belief_is_the_prior():
+    s = Scenario(param_lower_bound=0.9)
+    rng = np.random.default_rng(0)
+    draws = np.array([s.draw_initial_hyperstate(rng) for _ in range(2000)])
+    assert draws[:, 6:].min() == pytest.approx(0.9)
+    assert draws[:, 7].max() <= s.friction_max
+    np.testing.assert_array_equal(draws[:, :6], np.ones((2000, 6)))  # default start: all ones
+    belief = s.initial_belief(draws[0], rng)
+    np.testing.assert_array_equal(belief.mean[6:], np.ones(5))
+    np.testing.assert_array_equal(np.diag(belief.cov), np.full(11, 0.5))
+
+
+def test_initial_parameters_follow_the_prior_when_untruncated():
+    s = Scenario(param_lower_bound=0.0)
+    rng = np.random.default_rng(1)
+    p = np.array([s.draw_initial_hyperstate(rng)[6:] for _ in range(20000)])
+    assert abs(p[:, 0].mean() - 1.0) < 0.02  # bound at 0 is ~1.4 sigma: mean barely shifts
+    assert abs(np.median(p[:, 2]) - 1.0) < 0.02
