@@ -135,7 +135,7 @@ def reward_reference(xi: np.ndarray, u: np.ndarray, weights: RewardWeights) -> f
 # ----------------------------------------------------------------------------------------
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def f_trig_into(
     xi: np.ndarray, u: np.ndarray, dt: float, c: float, s: float, out: np.ndarray
 ) -> None:
@@ -157,7 +157,7 @@ def f_trig_into(
         out[i] = xi[i]
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def h_trig_into(xi: np.ndarray, u: np.ndarray, c: float, s: float, out: np.ndarray) -> None:
     """Compiled ``h_reference`` with ``cos``/``sin`` of the angle given; writes into ``out``."""
     rx = c * xi[9] - s * xi[10]
@@ -178,19 +178,19 @@ def h_trig_into(xi: np.ndarray, u: np.ndarray, c: float, s: float, out: np.ndarr
     out[8] = alpha
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def f_into(xi: np.ndarray, u: np.ndarray, dt: float, out: np.ndarray) -> None:
     """Compiled ``f_reference`` writing into ``out`` (which may not alias ``xi``)."""
     f_trig_into(xi, u, dt, math.cos(xi[2]), math.sin(xi[2]), out)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def h_into(xi: np.ndarray, u: np.ndarray, out: np.ndarray) -> None:
     """Compiled ``h_reference`` writing into ``out``."""
     h_trig_into(xi, u, math.cos(xi[2]), math.sin(xi[2]), out)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def f_compiled(xi: np.ndarray, u: np.ndarray, dt: float) -> np.ndarray:
     """Compiled ``f_reference`` returning a new array."""
     out = np.empty(11)
@@ -198,7 +198,7 @@ def f_compiled(xi: np.ndarray, u: np.ndarray, dt: float) -> np.ndarray:
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def h_compiled(xi: np.ndarray, u: np.ndarray) -> np.ndarray:
     """Compiled ``h_reference`` returning a new array."""
     out = np.empty(9)
@@ -206,7 +206,7 @@ def h_compiled(xi: np.ndarray, u: np.ndarray) -> np.ndarray:
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def reward_compiled(
     xi: np.ndarray, u: np.ndarray, state_w: np.ndarray, input_w: np.ndarray
 ) -> float:
@@ -219,7 +219,7 @@ def reward_compiled(
     return -total
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def clip_parameters_into(xi: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> None:
     """Truncate the 5 parameters of a hyperstate (in place) to ``[lower, upper]``."""
     for i in range(5):

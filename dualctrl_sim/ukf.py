@@ -8,7 +8,9 @@ measurement update), and share one compiled post-processing step:
 
 - sigma points evaluated with their parameters truncated to the bounds (the model is
   only defined there),
-- parameter means truncated to the parameter bounds (the paper's lower bound),
+- sigma points are evaluated with their parameters truncated to the bounds (the model is
+  only defined there), and parameter means truncated after the update (the paper's lower
+  bound),
 - covariance symmetrised, and repaired to the nearest symmetric positive definite matrix
   (eigenvalues floored) when its Cholesky factorisation fails; repairs are counted.
 """
@@ -74,7 +76,7 @@ class UKFStep(NamedTuple):
 # ----------------------------------------------------------------------------------------
 
 
-@njit(cache=True, fastmath=_FAST)
+@njit(cache=True, fastmath=_FAST, error_model="numpy")
 def cholesky_lower_into(a: np.ndarray, out: np.ndarray) -> bool:
     """Lower Cholesky factor of ``a`` into ``out``; False when ``a`` is not positive definite."""
     n = a.shape[0]
@@ -123,7 +125,7 @@ def repair_to_spd(a: np.ndarray) -> None:
             a[j, i] = s
 
 
-@njit(cache=True, fastmath=_FAST)
+@njit(cache=True, fastmath=_FAST, error_model="numpy")
 def factor_or_repair(cov: np.ndarray, chol: np.ndarray) -> int:
     """Cholesky-factor ``cov`` into ``chol``, repairing ``cov`` first if needed; the repair
     count (0 or 1)."""
@@ -137,7 +139,7 @@ def factor_or_repair(cov: np.ndarray, chol: np.ndarray) -> int:
     return 1
 
 
-@njit(cache=True, fastmath=_FAST)
+@njit(cache=True, fastmath=_FAST, error_model="numpy")
 def finalise_belief(mean: np.ndarray, cov: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> int:
     """Truncate the parameter means, symmetrise and, if needed, repair ``cov`` (in place);
     returns the number of repairs (0 or 1)."""
@@ -158,7 +160,7 @@ def finalise_belief(mean: np.ndarray, cov: np.ndarray, lower: np.ndarray, upper:
     return factor_or_repair(cov, chol)
 
 
-@njit(cache=True, fastmath=_FAST)
+@njit(cache=True, fastmath=_FAST, error_model="numpy")
 def _sigma_points_into(
     mean: np.ndarray, chol: np.ndarray, gamma: float, sigmas: np.ndarray
 ) -> None:
@@ -172,7 +174,7 @@ def _sigma_points_into(
             sigmas[1 + n + i, k] = mean[k] - d
 
 
-@njit(cache=True, fastmath=_FAST)
+@njit(cache=True, fastmath=_FAST, error_model="numpy")
 def _weighted_mean(points: np.ndarray, w: np.ndarray) -> np.ndarray:
     out = np.zeros(points.shape[1])
     for i in range(points.shape[0]):
@@ -181,7 +183,7 @@ def _weighted_mean(points: np.ndarray, w: np.ndarray) -> np.ndarray:
     return out
 
 
-@njit(cache=True, fastmath=_FAST)
+@njit(cache=True, fastmath=_FAST, error_model="numpy")
 def _deviations_into(
     points: np.ndarray, centre: np.ndarray, w: np.ndarray, dev: np.ndarray, wdev: np.ndarray
 ) -> None:
@@ -193,18 +195,23 @@ def _deviations_into(
             wdev[k, i] = w[i] * d
 
 
-@njit(cache=True, fastmath=_FAST)
-def _weighted_outer_into(wdev_a: np.ndarray, dev_b: np.ndarray, out: np.ndarray) -> None:
-    """``out[a, b] = sum_i wdev_a[a, i] dev_b[b, i]`` (a weighted covariance)."""
+@njit(cache=True, fastmath=_FAST, error_model="numpy")
+def _weighted_outer_into(
+    wdev_a: np.ndarray, dev_b: np.ndarray, out: np.ndarray, symmetric: bool
+) -> None:
+    """``out[a, b] = sum_i wdev_a[a, i] dev_b[b, i]`` (a weighted covariance); when the
+    result is known to be symmetric only one triangle is computed and mirrored."""
     for a in range(wdev_a.shape[0]):
-        for b in range(dev_b.shape[0]):
+        for b in range(a if symmetric else 0, dev_b.shape[0]):
             s = 0.0
             for i in range(wdev_a.shape[1]):
                 s += wdev_a[a, i] * dev_b[b, i]
             out[a, b] = s
+            if symmetric:
+                out[b, a] = s
 
 
-@njit(cache=True, fastmath=_FAST)
+@njit(cache=True, fastmath=_FAST, error_model="numpy")
 def _map_sigma_points(
     sig: np.ndarray,
     u: np.ndarray,
@@ -218,13 +225,18 @@ def _map_sigma_points(
     to their bounds: the model is only defined there (a sigma point of the paper's prior
     variance 0.5 reaches negative masses). Only a few sigma points move the angle, so the
     central point's trigonometry is reused for the others."""
-    point = np.empty(sig.shape[1])
+    copy = np.empty(sig.shape[1])
     th0 = sig[0, 2]
     c0, s0 = math.cos(th0), math.sin(th0)
     for i in range(sig.shape[0]):
-        for k in range(sig.shape[1]):
-            point[k] = sig[i, k]
-        clip_parameters_into(point, lower, upper)
+        point = sig[i]
+        inside = True
+        for k in range(5):
+            inside &= lower[k] <= point[6 + k] <= upper[k]
+        if not inside:
+            copy[:] = point
+            clip_parameters_into(copy, lower, upper)
+            point = copy
         th = point[2]
         c, s = (c0, s0) if th == th0 else (math.cos(th), math.sin(th))
         if observe:
@@ -233,7 +245,7 @@ def _map_sigma_points(
             f_trig_into(point, u, dt, c, s, out[i])
 
 
-@njit(cache=True, fastmath=_FAST)
+@njit(cache=True, fastmath=_FAST, error_model="numpy")
 def ukf_step(
     mean: np.ndarray,
     cov: np.ndarray,
@@ -269,7 +281,7 @@ def ukf_step(
     wdev_x = np.empty((n, ns))
     _deviations_into(sig_f, x_pred, wc, dev_x, wdev_x)
     p_pred = np.empty((n, n))
-    _weighted_outer_into(wdev_x, dev_x, p_pred)
+    _weighted_outer_into(wdev_x, dev_x, p_pred, True)
     for a in range(n):
         for b in range(n):
             p_pred[a, b] += q[a, b]
@@ -284,12 +296,12 @@ def ukf_step(
     _deviations_into(sig_h, z_pred, wc, dev_z, wdev_z)
     _deviations_into(sig, x_pred, wc, dev_x, wdev_x)
     s_mat = np.empty((nz, nz))
-    _weighted_outer_into(wdev_z, dev_z, s_mat)
+    _weighted_outer_into(wdev_z, dev_z, s_mat, True)
     for a in range(nz):
         for b in range(nz):
             s_mat[a, b] += r[a, b]
     p_xz = np.empty((n, nz))
-    _weighted_outer_into(wdev_x, dev_z, p_xz)
+    _weighted_outer_into(wdev_x, dev_z, p_xz, False)
 
     # Gain K = Pxz S^-1 through the Cholesky factor of S (solve S K^T = Pxz^T).
     s_chol = np.empty((nz, nz))
@@ -320,11 +332,12 @@ def ukf_step(
         out_mean[a] = s
     # P = P_pred - K S K^T = P_pred - K Pxz^T (since K S = Pxz).
     for a in range(n):
-        for b in range(n):
+        for b in range(a, n):  # symmetric: one triangle, mirrored
             s = p_pred[a, b]
             for k in range(nz):
                 s -= gain[a, k] * p_xz[b, k]
             out_cov[a, b] = s
+            out_cov[b, a] = s
     repairs += finalise_belief(out_mean, out_cov, lower, upper)
     return out_mean, out_cov, repairs
 

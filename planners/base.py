@@ -64,7 +64,9 @@ class Planner(Protocol):
     """A policy on beliefs. ``act`` returns the input and a dict of diagnostics (timings,
     solver status, tree statistics); ``reset`` clears per-episode state."""
 
-    def act(self, belief: GaussianBelief, rng: np.random.Generator) -> tuple[np.ndarray, dict[str, Any]]:
+    def act(
+        self, belief: GaussianBelief, rng: np.random.Generator
+    ) -> tuple[np.ndarray, dict[str, Any]]:
         """The input to apply for this belief."""
         ...
 
