@@ -116,7 +116,9 @@ def _print_summary(summary: dict[str, Any], paths: dict[str, Path]) -> None:
         f"final speed {summary['final_speed']:.3f} m/s",
         "final |param error|   " + "  ".join(f"{k} {v:.3f}" for k, v in err.items()),
         f"UKF diverged          {summary['ukf_diverged']} (max statistic "
-        f"{summary['ukf_divergence_stat_max']:.2f} sigma, {summary['ukf_repairs']} PD repairs)",
+        f"{summary['ukf_divergence_stat_max']:.1f} sigma; parameters alone "
+        f"{summary['ukf_param_divergence_stat_max']:.1f} sigma; "
+        f"{summary['ukf_repairs']} PD repairs)",
         f"decision time         median {summary['decision_time_ms_median']:.3f} ms   "
         f"max {summary['decision_time_ms_max']:.3f} ms   fallbacks {summary['planner_fallbacks']}",
         f"wrote {paths['summary']} and {paths['arrays']}",

@@ -11,7 +11,7 @@ import time
 
 import numpy as np
 
-from dualctrl_sim.model import N_HYPER
+from dualctrl_sim.model import N_HYPER, N_STATE
 from dualctrl_sim.policies import PolicySetup
 from dualctrl_sim.problem import BoxPushProblem
 from dualctrl_sim.results import EpisodeResult
@@ -51,6 +51,7 @@ def run_episode(scenario: Scenario, policy: PolicySetup, episode: int = 0) -> Ep
     observations = np.empty((steps, 9))
     decision_s = np.empty(steps)
     divergence = np.empty(steps + 1)
+    param_divergence = np.empty(steps + 1)
     repairs = np.zeros(steps, dtype=np.int64)
     fallbacks = 0
     zero_cov = np.zeros((N_HYPER, N_HYPER))
@@ -59,7 +60,9 @@ def run_episode(scenario: Scenario, policy: PolicySetup, episode: int = 0) -> Ep
         true_xi[k] = truth.state()
         means[k] = belief.mean
         covs[k] = belief.cov
-        divergence[k] = divergence_statistic(true_xi[k] - belief.mean, belief.cov)
+        error = true_xi[k] - belief.mean
+        divergence[k] = divergence_statistic(error, belief.cov)
+        param_divergence[k] = divergence_statistic(error[N_STATE:], belief.cov[N_STATE:, N_STATE:])
 
     record_belief(0)
     for t in range(steps):
@@ -92,6 +95,7 @@ def run_episode(scenario: Scenario, policy: PolicySetup, episode: int = 0) -> Ep
         observation=observations,
         decision_time_s=decision_s,
         divergence_stat=divergence,
+        param_divergence_stat=param_divergence,
         ukf_repairs=repairs,
         planner_fallbacks=fallbacks,
     )

@@ -33,7 +33,10 @@ def package_versions() -> dict[str, str]:
 @dataclass(frozen=True)
 class EpisodeResult:
     """Per-step arrays of one episode; index ``k`` of state-like arrays is before step ``k``
-    (``steps + 1`` rows), action-like arrays have ``steps`` rows."""
+    (``steps + 1`` rows), action-like arrays have ``steps`` rows. ``divergence_stat`` is the
+    paper's criterion on the whole hyperstate; ``param_divergence_stat`` the same criterion
+    on the parameters' marginal belief alone (the whole-hyperstate one is dominated by the
+    near-noiselessly observed directions, whose posterior variance is ~1e-7)."""
 
     planner: str
     scenario: Scenario
@@ -46,6 +49,7 @@ class EpisodeResult:
     observation: np.ndarray
     decision_time_s: np.ndarray
     divergence_stat: np.ndarray
+    param_divergence_stat: np.ndarray
     ukf_repairs: np.ndarray
     planner_fallbacks: int
 
@@ -72,6 +76,8 @@ class EpisodeResult:
             "param_abs_error_mean": float(err.mean()),
             "ukf_diverged": bool(np.any(self.divergence_stat > DIVERGENCE_SIGMAS)),
             "ukf_divergence_stat_max": float(self.divergence_stat.max()),
+            "ukf_param_diverged": bool(np.any(self.param_divergence_stat > DIVERGENCE_SIGMAS)),
+            "ukf_param_divergence_stat_max": float(self.param_divergence_stat.max()),
             "ukf_repairs": int(self.ukf_repairs.sum()),
             "planner_fallbacks": int(self.planner_fallbacks),
             "decision_time_ms_median": float(np.median(self.decision_time_s) * 1e3),
@@ -91,6 +97,7 @@ class EpisodeResult:
             "observation": self.observation,
             "decision_time_s": self.decision_time_s,
             "divergence_stat": self.divergence_stat,
+            "param_divergence_stat": self.param_divergence_stat,
             "ukf_repairs": self.ukf_repairs,
             "param_abs_error": self.param_abs_error,
         }
