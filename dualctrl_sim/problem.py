@@ -18,6 +18,7 @@ from dualctrl_sim.model import (
     linear_dynamics,
     reward_compiled,
 )
+from dualctrl_sim.noise import HyperstateNoise
 from dualctrl_sim.scenario import Scenario
 from dualctrl_sim.ukf import UKF
 from planners.base import GaussianBelief, LinearL1Model
@@ -33,7 +34,7 @@ class BoxPushProblem:
         self.u_high = scenario.u_bound
         self._state_w = scenario.reward_weights.state_vector()
         self._input_w = scenario.reward_weights.input_vector()
-        self._process_std = np.sqrt(np.diag(self.ukf.q))  # the scenario's Q is diagonal
+        self._noise = HyperstateNoise(np.diag(self.ukf.q), self.ukf.lower, self.ukf.upper)
         self._meas_std = np.sqrt(np.diag(self.ukf.r))
         self._lower = scenario.param_lower
         self._upper = scenario.param_upper
@@ -60,10 +61,7 @@ class BoxPushProblem:
         u = np.asarray(u, dtype=float)
         xi = belief.mean + np.linalg.cholesky(belief.cov) @ rng.standard_normal(belief.mean.size)
         clip_parameters_into(xi, self._lower, self._upper)
-        nxt = f_compiled(xi, u, self.scenario.dt) + self._process_chol @ rng.standard_normal(
-            xi.size
-        )
-        clip_parameters_into(nxt, self._lower, self._upper)
+        nxt = self._noise.perturb(f_compiled(xi, u, self.scenario.dt), rng)
         z = h_compiled(nxt, u) + self._meas_std * rng.standard_normal(N_OBS)
         return self.ukf.step(belief, u, z).belief, self.reward(belief, u)
 

@@ -11,7 +11,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import tomllib
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -63,7 +63,7 @@ class Scenario:
     ukf_backend: str = "fast"
     mpc_horizon: int = 12
     cautious_noise_factor: float = 2.0  # mpc-cautious: the filter's process noise x factor
-    terminal_cov_trace: float = field(default=1000.0)  # a belief this uncertain is terminal
+    terminal_cov_trace: float = 1000.0  # a belief with a larger covariance trace is terminal
 
     def __post_init__(self) -> None:
         _validate(self)

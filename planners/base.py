@@ -58,6 +58,10 @@ class BeliefMDP(Protocol):
         """The reward of taking ``u`` in belief ``b``."""
         ...
 
+    def is_terminal(self, belief: GaussianBelief) -> bool:
+        """Whether planning stops at this belief (e.g. it has become uninformative)."""
+        ...
+
 
 @runtime_checkable
 class Planner(Protocol):

@@ -6,8 +6,8 @@ from __future__ import annotations
 import numpy as np
 
 from dualctrl_sim.model import f_compiled, h_compiled
+from dualctrl_sim.noise import HyperstateNoise
 from dualctrl_sim.scenario import Scenario
-from dualctrl_sim.truth.base import HyperstateNoise
 
 
 class LinearTruth:
@@ -15,7 +15,8 @@ class LinearTruth:
 
     def __init__(self, scenario: Scenario) -> None:
         self._dt = scenario.dt
-        self._noise = HyperstateNoise(scenario)
+        self._noise = HyperstateNoise.of_scenario(scenario)
+        self._meas_std = np.sqrt(scenario.meas_noise)
         self._xi = np.zeros(11)
         self._rng = np.random.default_rng(0)
 
@@ -28,7 +29,10 @@ class LinearTruth:
         """One control period; the observation ``h(xi', u)`` of the new state."""
         u = np.asarray(u, dtype=float)
         self._xi = self._noise.perturb(f_compiled(self._xi, u, self._dt), self._rng)
-        return self._noise.observe(h_compiled(self._xi, u), self._rng)
+        z = h_compiled(self._xi, u)
+        if self._meas_std > 0.0:
+            z += self._meas_std * self._rng.standard_normal(z.size)
+        return z
 
     def state(self) -> np.ndarray:
         """The true hyperstate (a copy)."""

@@ -1,0 +1,31 @@
+"""The drift model shared by every world and by the belief MDP's generative model: additive
+Gaussian noise on the hyperstate, then truncation of the parameters to their bounds."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from dualctrl_sim.model import clip_parameters_into
+from dualctrl_sim.scenario import Scenario
+
+
+class HyperstateNoise:
+    """``xi + w``, ``w ~ N(0, diag(variances))``, with the parameters truncated afterwards."""
+
+    def __init__(self, variances: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> None:
+        self._std = np.sqrt(np.asarray(variances, dtype=float))
+        self._lower = np.asarray(lower, dtype=float)
+        self._upper = np.asarray(upper, dtype=float)
+
+    @classmethod
+    def of_scenario(cls, scenario: Scenario, factor: float = 1.0) -> HyperstateNoise:
+        """The scenario's process noise (parameters drift by the same times the drift
+        factor), optionally scaled."""
+        variances = np.diag(scenario.process_cov(factor))
+        return cls(variances, scenario.param_lower, scenario.param_upper)
+
+    def perturb(self, hyperstate: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """``hyperstate + w`` with its parameters truncated (a new array)."""
+        out = hyperstate + self._std * rng.standard_normal(hyperstate.size)
+        clip_parameters_into(out, self._lower, self._upper)
+        return out
