@@ -161,6 +161,12 @@ def main(argv: list[str] | None = None) -> int:
         {"run": _run, "bench": _bench}[args.command](args)
     except ConfigError as exc:
         fail(str(exc))
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+    except BrokenPipeError:  # e.g. piped into `head`: the reader has gone, nothing to report
+        sys.stderr.close()
+        return 0
     return 0
 
 

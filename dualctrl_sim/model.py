@@ -136,17 +136,26 @@ def reward_reference(xi: np.ndarray, u: np.ndarray, weights: RewardWeights) -> f
 
 
 @njit(cache=True, error_model="numpy")
-def f_trig_into(
-    xi: np.ndarray, u: np.ndarray, dt: float, c: float, s: float, out: np.ndarray
-) -> None:
-    """Compiled ``f_reference`` with ``cos``/``sin`` of the angle given (sigma points share
-    most angles, so the UKF computes them once); writes into ``out`` (not aliasing ``xi``)."""
+def _kinematics(
+    xi: np.ndarray, u: np.ndarray, c: float, s: float
+) -> tuple[float, float, float, float, float]:
+    """World-frame offset ``(rx, ry)`` and centre-of-mass accelerations ``(ax, ay, alpha)``."""
     rx = c * xi[9] - s * xi[10]
     ry = s * xi[9] + c * xi[10]
     inv_m = 1.0 / xi[6]
     ax = (u[0] - xi[7] * xi[3]) * inv_m
     ay = (u[1] - xi[7] * xi[4]) * inv_m
     alpha = (u[2] + rx * u[1] - ry * u[0]) / xi[8]
+    return rx, ry, ax, ay, alpha
+
+
+@njit(cache=True, error_model="numpy")
+def f_trig_into(
+    xi: np.ndarray, u: np.ndarray, dt: float, c: float, s: float, out: np.ndarray
+) -> None:
+    """Compiled ``f_reference`` with ``cos``/``sin`` of the angle given (sigma points share
+    most angles, so the UKF computes them once); writes into ``out`` (not aliasing ``xi``)."""
+    _, _, ax, ay, alpha = _kinematics(xi, u, c, s)
     out[0] = xi[0] + dt * xi[3]
     out[1] = xi[1] + dt * xi[4]
     out[2] = xi[2] + dt * xi[5]
@@ -160,12 +169,7 @@ def f_trig_into(
 @njit(cache=True, error_model="numpy")
 def h_trig_into(xi: np.ndarray, u: np.ndarray, c: float, s: float, out: np.ndarray) -> None:
     """Compiled ``h_reference`` with ``cos``/``sin`` of the angle given; writes into ``out``."""
-    rx = c * xi[9] - s * xi[10]
-    ry = s * xi[9] + c * xi[10]
-    inv_m = 1.0 / xi[6]
-    ax = (u[0] - xi[7] * xi[3]) * inv_m
-    ay = (u[1] - xi[7] * xi[4]) * inv_m
-    alpha = (u[2] + rx * u[1] - ry * u[0]) / xi[8]
+    rx, ry, ax, ay, alpha = _kinematics(xi, u, c, s)
     w = xi[5]
     out[0] = xi[0] + rx
     out[1] = xi[1] + ry

@@ -143,13 +143,7 @@ def factor_or_repair(cov: np.ndarray, chol: np.ndarray) -> int:
 def finalise_belief(mean: np.ndarray, cov: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> int:
     """Truncate the parameter means, symmetrise and, if needed, repair ``cov`` (in place);
     returns the number of repairs (0 or 1)."""
-    for i in range(5):
-        v = mean[6 + i]
-        if v < lower[i]:
-            v = lower[i]
-        elif v > upper[i]:
-            v = upper[i]
-        mean[6 + i] = v
+    clip_parameters_into(mean, lower, upper)
     n = cov.shape[0]
     for i in range(n):
         for j in range(i + 1, n):
