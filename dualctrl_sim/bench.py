@@ -36,7 +36,9 @@ def _ukf_case(scenario: Scenario, rng: np.random.Generator):
 
 
 def run_benchmarks(scenario: Scenario | None = None, quick: bool = False) -> dict[str, float]:
-    """Run every micro-benchmark; a flat dict of medians (microseconds) and ratios."""
+    """Run every micro-benchmark; a flat dict of medians (microseconds), ratios and the
+    median OSQP iteration count. The MPC solves models at 64 perturbed estimates in turn,
+    each warm-started from the previous one's solution."""
     from dualctrl_sim.problem import BoxPushProblem
     from planners.mpc import L1MPC, MPCSettings
 
@@ -58,8 +60,12 @@ def run_benchmarks(scenario: Scenario | None = None, quick: bool = False) -> dic
     estimates = [belief.mean + rng.normal(0, 0.05, 11) for _ in range(64)]
     models = [problem.linear_model(e) for e in estimates]
     counter = iter(range(10**9))
-    mpc.solve(models[0])
-    mpc_us = median_us(lambda: mpc.solve(models[next(counter) % len(models)]), reps // 3)
+    iterations: list[int] = []
+
+    def mpc_step() -> None:
+        iterations.append(mpc.solve(models[next(counter) % len(models)]).iterations)
+
+    mpc_us = median_us(mpc_step, reps // 3)
 
     xi = belief.mean
     return {
@@ -67,6 +73,7 @@ def run_benchmarks(scenario: Scenario | None = None, quick: bool = False) -> dic
         "ukf_filterpy_us": ukf_ref,
         "ukf_speedup": ukf_ref / ukf_fast,
         "mpc_solve_us": mpc_us,
+        "mpc_iterations_median": float(np.median(iterations)),
         "f_compiled_us": median_us(lambda: f_compiled(xi, u, scenario.dt), reps),
         "h_compiled_us": median_us(lambda: h_compiled(xi, u), reps),
         "f_reference_us": median_us(lambda: f_reference(xi, u, scenario.dt), reps),
