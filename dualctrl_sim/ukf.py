@@ -4,15 +4,15 @@
 runs ``filterpy.kalman.UnscentedKalmanFilter`` on the same model and is the reference the
 fast path is tested against. Both use Merwe's scaled sigma points and filterpy's order of
 operations (sigma points redrawn from the predicted mean and covariance before the
-measurement update), and share one compiled post-processing step:
+measurement update), and both
 
-- sigma points evaluated with their parameters truncated to the bounds (the model is
-  only defined there),
-- sigma points are evaluated with their parameters truncated to the bounds (the model is
-  only defined there), and parameter means truncated after the update (the paper's lower
-  bound),
-- covariance symmetrised, and repaired to the nearest symmetric positive definite matrix
+- evaluate ``f`` and ``h`` on each sigma point with its parameters truncated to their bounds
+  (the model is only defined there),
+- truncate the parameter means after the update (the paper's lower bound),
+- symmetrise the covariance and repair it to the nearest symmetric positive definite matrix
   (eigenvalues floored) when its Cholesky factorisation fails; repairs are counted.
+
+The last two steps are one compiled function shared by the backends.
 """
 
 from __future__ import annotations
