@@ -3,7 +3,7 @@
 import numpy as np
 
 from dualctrl_sim.episode import episode_streams, run_episode
-from dualctrl_sim.policies import build_policy
+from dualctrl_sim.policies import PolicySetup, build_policy
 from dualctrl_sim.scenario import Scenario
 
 TIMING_KEYS = ("decision_time_ms_median", "decision_time_ms_max")
@@ -58,3 +58,44 @@ def test_episode_arrays_are_consistent():
     assert r.belief_cov.shape == (11, 11, 11)
     assert r.summary()["total_reward"] == float(r.reward.sum())
     assert np.all(r.true_hyperstate[:, 6:] >= s.param_lower_bound)
+
+
+class RecordingPlanner:
+    """Pushes nothing and remembers the beliefs it was shown."""
+
+    def __init__(self):
+        self.seen = []
+
+    def act(self, belief, rng):
+        self.seen.append(belief.mean.copy())
+        return np.zeros(3), {}
+
+    def reset(self):
+        self.seen.clear()
+
+
+def test_the_oracle_is_shown_the_true_hyperstate_and_others_the_belief():
+    s = Scenario(steps=5)
+    for observes_truth, source in ((True, "true_hyperstate"), (False, "belief_mean")):
+        planner = RecordingPlanner()
+        result = run_episode(s, PolicySetup("rec", planner, observes_truth=observes_truth))
+        np.testing.assert_array_equal(np.array(planner.seen), getattr(result, source)[:-1])
+
+
+def test_cautious_filter_runs_with_inflated_process_noise():
+    s = Scenario(steps=3, cautious_noise_factor=4.0)
+    plain = run_episode(s, PolicySetup("a", RecordingPlanner()))
+    cautious = run_episode(s, PolicySetup("b", RecordingPlanner(), filter_noise_factor=4.0))
+    np.testing.assert_array_equal(plain.true_hyperstate, cautious.true_hyperstate)
+    # Same inputs and observations; only the filter's process noise differs.
+    for k in range(1, 4):
+        assert np.trace(cautious.belief_cov[k][6:, 6:]) > np.trace(plain.belief_cov[k][6:, 6:])
+    assert build_policy("mpc-cautious", s).filter_noise_factor == 4.0
+
+
+def test_filterpy_backend_gives_the_same_episode():
+    s = Scenario(steps=15, process_noise=0.001)
+    fast = run_episode(s, build_policy("mpc-oracle", s))
+    ref = run_episode(s.replace(ukf_backend="filterpy"), build_policy("mpc-oracle", s))
+    np.testing.assert_array_equal(fast.action, ref.action)  # the oracle ignores the filter
+    np.testing.assert_allclose(fast.belief_mean, ref.belief_mean, rtol=1e-6, atol=1e-6)
