@@ -47,7 +47,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="dualctrl", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
-    run = sub.add_parser("run", help="run one episode and write summary.json + arrays.npz")
+    run = sub.add_parser("run", help="run one episode: summary.json, arrays.npz, a .rrd recording")
     run.add_argument(
         "--planner",
         default="mpc",
@@ -83,6 +83,13 @@ def build_parser() -> argparse.ArgumentParser:
         type=Path,
         default=Path("runs/latest"),
         help="output directory (default: runs/latest)",
+    )
+    run.add_argument("--rrd", type=Path, help="also write a Rerun recording of the episode here")
+    run.add_argument(
+        "--tree-steps",
+        default="every:10",
+        help="steps whose search tree is drawn in the recording: 0,10,20 | every:N | none "
+        "(default: every:10; tree planners only)",
     )
     run.add_argument("--quiet", action="store_true", help="print nothing on success")
 
@@ -121,7 +128,7 @@ def _print_summary(summary: dict[str, Any], paths: dict[str, Path]) -> None:
         f"{summary['ukf_repairs']} PD repairs)",
         f"decision time         median {summary['decision_time_ms_median']:.3f} ms   "
         f"max {summary['decision_time_ms_max']:.3f} ms   fallbacks {summary['planner_fallbacks']}",
-        f"wrote {paths['summary']} and {paths['arrays']}",
+        "wrote " + ", ".join(str(p) for p in paths.values()),
     ]
     print("\n".join(lines))
 
@@ -129,13 +136,24 @@ def _print_summary(summary: dict[str, Any], paths: dict[str, Path]) -> None:
 def _run(args: argparse.Namespace) -> None:
     from dualctrl_sim.episode import run_episode
     from dualctrl_sim.policies import build_policy
+    from dualctrl_sim.record import RecordingOptions, parse_tree_steps, write_recording
 
     if args.episode < 0:
         fail(f"--episode must be non-negative, got {args.episode}")
     scenario = _scenario_from_args(args)
+    try:
+        tree_steps = parse_tree_steps(args.tree_steps, scenario.steps)
+    except ValueError as exc:
+        fail(str(exc))
+    if args.rrd is not None and args.rrd.suffix != ".rrd":
+        fail(f"--rrd: expected a path ending in .rrd, got {args.rrd}")
     policy = build_policy(args.planner, scenario)
-    result = run_episode(scenario, policy, episode=args.episode)
+    result = run_episode(scenario, policy, episode=args.episode, tree_steps=tree_steps)
     paths = result.save(args.out)
+    if args.rrd is not None:
+        paths["recording"] = write_recording(
+            result, args.rrd, RecordingOptions(tree_steps=tree_steps)
+        )
     if not args.quiet:
         _print_summary(result.summary(), paths)
 

@@ -8,6 +8,7 @@ planner never changes the world's noise and the same seed gives the same result 
 from __future__ import annotations
 
 import time
+from collections.abc import Collection
 
 import numpy as np
 
@@ -31,8 +32,16 @@ def episode_streams(seed: int, episode: int) -> dict[str, np.random.Generator]:
     }
 
 
-def run_episode(scenario: Scenario, policy: PolicySetup, episode: int = 0) -> EpisodeResult:
-    """Run one closed-loop episode and return its per-step record and summary."""
+def run_episode(
+    scenario: Scenario,
+    policy: PolicySetup,
+    episode: int = 0,
+    tree_steps: Collection[int] = (),
+) -> EpisodeResult:
+    """Run one closed-loop episode and return its per-step record and summary.
+
+    ``tree_steps``: the steps at which a tree planner (one with an ``export_tree``
+    attribute) is asked for its whole tree, for the recording."""
     rngs = episode_streams(scenario.seed, episode)
     problem = BoxPushProblem(scenario)  # scoring only: reward of the true state
     ukf = scenario.make_ukf(noise_factor=policy.filter_noise_factor)
@@ -54,6 +63,8 @@ def run_episode(scenario: Scenario, policy: PolicySetup, episode: int = 0) -> Ep
     param_divergence = np.empty(steps + 1)
     repairs = np.zeros(steps, dtype=np.int64)
     fallbacks = 0
+    infos: list[dict] = []
+    exports_tree = hasattr(policy.planner, "export_tree")
     zero_cov = np.zeros((N_HYPER, N_HYPER))
 
     def record_belief(k: int) -> None:
@@ -67,10 +78,13 @@ def run_episode(scenario: Scenario, policy: PolicySetup, episode: int = 0) -> Ep
     record_belief(0)
     for t in range(steps):
         seen = GaussianBelief(true_xi[t].copy(), zero_cov) if policy.observes_truth else belief
+        if exports_tree:
+            policy.planner.export_tree = t in tree_steps
         t0 = time.perf_counter()
         u, info = policy.planner.act(seen, rngs["planner"])
         decision_s[t] = time.perf_counter() - t0
         fallbacks += int(bool(info.get("fallback", False)))
+        infos.append(info)
         u = np.asarray(u, dtype=float)
         if u.shape != (3,) or not np.all(np.isfinite(u)):
             raise ValueError(f"planner {policy.name!r} returned an invalid input {u!r} at step {t}")
@@ -98,4 +112,5 @@ def run_episode(scenario: Scenario, policy: PolicySetup, episode: int = 0) -> Ep
         param_divergence_stat=param_divergence,
         ukf_repairs=repairs,
         planner_fallbacks=fallbacks,
+        planner_info=tuple(infos),
     )

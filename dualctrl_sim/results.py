@@ -52,6 +52,7 @@ class EpisodeResult:
     param_divergence_stat: np.ndarray
     ukf_repairs: np.ndarray
     planner_fallbacks: int
+    planner_info: tuple[dict[str, Any], ...] = ()  # each decision's info (not serialised)
 
     @property
     def param_abs_error(self) -> np.ndarray:
@@ -120,7 +121,16 @@ def write_atomic(path: Path, write) -> None:
     try:
         with os.fdopen(fd, "wb") as fh:
             write(fh)
-        os.replace(tmp, path)
+        publish(Path(tmp), path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+def publish(tmp: Path, path: Path) -> None:
+    """Give a finished temp file the usual permissions (mkstemp makes it private) and
+    rename it into place."""
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp, 0o666 & ~umask)
+    os.replace(tmp, path)

@@ -63,10 +63,45 @@ class BeliefMDP(Protocol):
         ...
 
 
+@dataclass(frozen=True)
+class TreeArrays:
+    """A whole search tree as plain arrays, one entry per node (belief and action nodes
+    alike); node 0 is the root belief. Fields that do not apply to a node kind are NaN."""
+
+    parent: np.ndarray  # int, -1 for the root
+    depth: np.ndarray  # int, 0 at the root
+    is_action: np.ndarray  # bool: action node (True) or belief node (False)
+    n: np.ndarray  # visit count
+    q: np.ndarray  # action value (NaN for belief nodes)
+    action: np.ndarray  # (nodes, inputs); NaN rows for belief nodes
+    belief_mean: np.ndarray  # (nodes, states); NaN rows for action nodes
+
+
+@dataclass(frozen=True)
+class TreeStatistics:
+    """What a tree planner reports of one decision, as ``info["tree"]``: the search's size,
+    the root's actions with their visit counts and values, the chosen one, and, when asked
+    for (see ``Planner``), the whole tree."""
+
+    iterations: int
+    belief_nodes: int
+    action_nodes: int
+    max_depth: int
+    search_time_s: float
+    root_actions: np.ndarray  # (actions, inputs)
+    root_n: np.ndarray  # (actions,)
+    root_q: np.ndarray  # (actions,)
+    chosen: int  # index into root_actions
+    tree: TreeArrays | None = None
+
+
 @runtime_checkable
 class Planner(Protocol):
     """A policy on beliefs. ``act`` returns the input and a dict of diagnostics (timings,
-    solver status, tree statistics); ``reset`` clears per-episode state."""
+    solver status, and for tree planners ``info["tree"]``, a ``TreeStatistics``); ``reset``
+    clears per-episode state. A tree planner that can export its whole tree has a boolean
+    attribute ``export_tree``: the episode sets it before each decision, True on the steps
+    whose tree is to be recorded, and the planner then fills ``TreeStatistics.tree``."""
 
     def act(
         self, belief: GaussianBelief, rng: np.random.Generator
