@@ -195,9 +195,8 @@ def _scalars(rec: rr.RecordingStream, entity: str, values: np.ndarray, dt: float
 def _style(
     rec: rr.RecordingStream, entity: str, colour: Iterable[int], name: str, width: float = 2.0
 ) -> None:
-    rec.log(
-        entity, rr.SeriesLines(colors=[tuple(colour)], names=[name], widths=[width]), static=True
-    )
+    rgba = np.array([[*colour, 255]], dtype=np.uint8)  # uint8 arrays skip a slow conversion
+    rec.log(entity, rr.SeriesLines(colors=rgba, names=[name], widths=[width]), static=True)
 
 
 def _quaternions_z(angles: np.ndarray) -> np.ndarray:
@@ -263,16 +262,15 @@ def _log_world(rec: rr.RecordingStream, result: EpisodeResult, options: Recordin
                 positions=contact, colors=np.tile((*colour, 255), (n, 1)), radii=np.full(n, 0.04)
             ).partition(ones),
         )
-        for k in range(n):  # the path so far (a growing strip per step)
-            rec.set_time("step", sequence=k)
-            rec.set_time("sim_time", duration=k * dt)
-            rec.log(
-                f"world/trajectory/{name}",
-                rr.LineStrips3D(
-                    [np.column_stack([states[: k + 1, PX], states[: k + 1, PY], np.zeros(k + 1)])],
-                    colors=[colour],
-                ),
-            )
+        xy0 = np.column_stack([states[:, PX], states[:, PY], z[:, 0]])
+        paths = [xy0[: k + 1] for k in range(n)]  # the path so far, one strip per step
+        rec.send_columns(
+            f"world/trajectory/{name}",
+            indexes=idx,
+            columns=rr.LineStrips3D.columns(
+                strips=paths, colors=np.tile((*colour, 255), (n, 1))
+            ).partition(ones),
+        )
     contact = np.hstack([contact_points(true[:-1]), z[:-1]])
     force = np.hstack([0.1 * result.action[:, :2], z[:-1]])
     rec.send_columns(

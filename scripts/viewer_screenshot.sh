@@ -13,7 +13,7 @@
 # Xvfb however the script ends. Set RERUN to use another rerun binary.
 set -euo pipefail
 
-die() { echo "viewer_screenshot: $*" >&2; exit "${2:-1}"; }
+die() { echo "viewer_screenshot: $1" >&2; exit "${2:-1}"; }
 
 [[ $# -eq 2 ]] || die "usage: $0 RRD_FILE PNG_FILE" 2
 rrd=$1 png=$2
