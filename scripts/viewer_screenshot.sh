@@ -9,8 +9,9 @@
 # rendered frame back from wgpu and then quits: an X screenshot of Xvfb
 # (xwd/import) comes out black, and the GL backend fails under Xvfb.
 #
-# Leaves nothing running: the trap kills the viewer (and its local server) and
-# Xvfb however the script ends. Set RERUN to use another rerun binary.
+# Leaves nothing running: the trap kills the viewer (its gRPC server runs in
+# the same process) and Xvfb however the script ends. The viewer's log goes to
+# stderr only on failure. Set RERUN to use another rerun binary.
 set -euo pipefail
 
 die() { echo "viewer_screenshot: $1" >&2; exit "${2:-1}"; }
@@ -33,11 +34,11 @@ fi
 tmp=$(mktemp -d)   # also the private XDG_RUNTIME_DIR (mode 700)
 xvfb_pid='' viewer_pid=''
 cleanup() {
-    for pid in $viewer_pid $xvfb_pid; do kill "$pid" 2>/dev/null && wait "$pid" 2>/dev/null; done
+    for pid in $viewer_pid $xvfb_pid; do kill "$pid" 2>/dev/null && wait "$pid" 2>/dev/null || true; done
     rm -rf "$tmp"
 }
 trap cleanup EXIT
-trap 'exit 130' INT TERM
+trap 'exit 130' INT; trap 'exit 143' TERM
 
 # Xvfb picks a free display number itself (-displayfd) and writes it once it
 # accepts connections, so waiting for that number also waits for readiness.
@@ -53,22 +54,29 @@ for _ in $(seq 100); do
 done
 [[ -s $tmp/display ]] || die "Xvfb did not start within 10 s"
 # RUST_LOG=error keeps the viewer's warning toasts ("running inside Docker",
-# "software rasterizer") out of the picture.
-export DISPLAY=":$(cat "$tmp/display").1" XDG_RUNTIME_DIR=$tmp RUST_LOG=error
+# "software rasterizer") out of the picture; what it still logs are errors.
+export DISPLAY=":$(cat "$tmp/display").1" XDG_RUNTIME_DIR=$tmp RUST_LOG=error NO_COLOR=1
 unset WAYLAND_DISPLAY
 
 "$rerun" analytics disable >/dev/null 2>&1 || true
 rm -f "$png"
 # --new/--bind: the viewer's local server takes a free port on localhost only,
 # instead of 0.0.0.0:9876 (or handing the file to a viewer already there).
+# timeout signals its whole process group, so the real binary started by the
+# .venv/bin/rerun Python wrapper goes too.
 timeout 60 "$rerun" "$rrd" --renderer vulkan --new --bind 127.0.0.1 \
     --window-size 1280x800 --screenshot-to "$png" >"$tmp/viewer.log" 2>&1 &
 viewer_pid=$!
 rc=0; wait "$viewer_pid" || rc=$?
 viewer_pid=''
-if [[ ! -s $png ]]; then
+if ((rc != 0)) || [[ ! -s $png ]]; then
     tail -n 20 "$tmp/viewer.log" >&2
-    ((rc == 124)) && die "viewer timed out after 60 s without a screenshot"
-    die "viewer exited with status $rc and wrote no screenshot to $png"
+    ((rc == 124)) && die "viewer timed out after 60 s"
+    [[ -s $png ]] || die "viewer exited with status $rc and wrote no screenshot to $png"
+    die "viewer exited with status $rc"
+fi
+if grep -q ERROR "$tmp/viewer.log"; then
+    cat "$tmp/viewer.log" >&2
+    die "viewer reported an error (see above); the screenshot $png shows it"
 fi
 echo "wrote $png"
