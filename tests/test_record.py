@@ -222,3 +222,29 @@ def test_recording_is_written_atomically(tmp_path, monkeypatch):
     with pytest.raises(RuntimeError):
         write_recording(result, tmp_path / "x.rrd")
     assert list(tmp_path.iterdir()) == []
+
+
+def documented_paths():
+    """Every entity path the ENTITIES table names, with <p> and <u> expanded."""
+    from dualctrl_sim.model import PARAM_NAMES
+    from dualctrl_sim.record import ENTITIES, INPUT_NAMES
+
+    paths = set()
+    for key in ENTITIES:
+        for part in key.split(","):
+            part = part.strip()
+            for p in PARAM_NAMES:
+                for u in INPUT_NAMES:
+                    paths.add("/" + part.replace("<p>", p).replace("<u>", u))
+    return paths
+
+
+def test_every_logged_entity_is_documented(mpc_recording, tmp_path):
+    _, _, chunks = mpc_recording
+    s = Scenario(steps=4)
+    result = run_episode(s, PolicySetup("fake", FakeTreePlanner()), tree_steps={0})
+    tree_chunks = read_back(
+        write_recording(result, tmp_path / "t.rrd", RecordingOptions(tree_steps={0}))
+    )
+    logged = (set(chunks) | set(tree_chunks)) - {"/__properties", "/world"}
+    assert logged <= documented_paths(), sorted(logged - documented_paths())
