@@ -127,7 +127,8 @@ def write_recording(
         _log_series(rec, result)
         if trees:
             _log_tree(rec, result, trees, options)
-        rec.send_blueprint(default_blueprint(has_tree=bool(trees)))
+        path_xy = result.true_hyperstate[:, [PX, PY]]
+        rec.send_blueprint(default_blueprint(has_tree=bool(trees), path_xy=path_xy))
         rec.disconnect()
         publish(Path(tmp), path)
     except BaseException:
@@ -136,10 +137,16 @@ def write_recording(
     return path
 
 
-def default_blueprint(has_tree: bool) -> rrb.Blueprint:
-    """World on the left, parameters, then control and reward, then the search tree."""
+def default_blueprint(has_tree: bool, path_xy: np.ndarray | None = None) -> rrb.Blueprint:
+    """World on the left, parameters, then control and reward, then the search tree. The 3-D
+    camera looks down on the true path ``path_xy`` (N x 2) from the south, when given."""
+    no_legend = rrb.PlotLegend(visible=False)  # colours: blue true, orange estimate, red error
     params = rrb.Vertical(
-        *(rrb.TimeSeriesView(origin=f"params/{p}", name=p) for p in PARAM_NAMES), name="parameters"
+        *(
+            rrb.TimeSeriesView(origin=f"params/{p}", name=p, plot_legend=no_legend)
+            for p in PARAM_NAMES
+        ),
+        name="parameters",
     )
     control = rrb.Vertical(
         rrb.TimeSeriesView(origin="control", name="inputs"),
@@ -152,7 +159,11 @@ def default_blueprint(has_tree: bool) -> rrb.Blueprint:
         rrb.TimeSeriesView(origin="timing", name="decision time"),
         name="control and reward",
     )
-    columns = [rrb.Spatial3DView(origin="world", name="world"), params, control]
+    columns = [
+        rrb.Spatial3DView(origin="world", name="world", eye_controls=_eye(path_xy)),
+        params,
+        control,
+    ]
     if has_tree:
         columns.append(
             rrb.Vertical(
@@ -172,8 +183,27 @@ def default_blueprint(has_tree: bool) -> rrb.Blueprint:
                 name="search tree",
             )
         )
+    layout = rrb.Horizontal(*columns, column_shares=[3, 2, 2, 2][: len(columns)])
     return rrb.Blueprint(
-        rrb.Horizontal(*columns, column_shares=[3, 2, 2, 2][: len(columns)]), collapse_panels=True
+        layout,
+        rrb.BlueprintPanel(state="collapsed"),
+        rrb.SelectionPanel(state="collapsed"),
+        # Open on the whole episode: the time cursor follows the latest step.
+        rrb.TimePanel(state="collapsed", timeline="step", play_state="following"),
+    )
+
+
+def _eye(path_xy: np.ndarray | None) -> rrb.EyeControls3D | None:
+    """A camera above and south of the path's bounding box, far enough to see all of it."""
+    if path_xy is None or not np.all(np.isfinite(path_xy)):
+        return None
+    low, high = path_xy.min(axis=0), path_xy.max(axis=0)
+    centre = np.append(0.5 * (low + high), 0.0)
+    extent = max(float(np.max(high - low)), 1.5)
+    return rrb.EyeControls3D(
+        position=centre + extent * np.array([0.0, -1.1, 1.3]),
+        look_target=centre,
+        eye_up=[0.0, 0.0, 1.0],
     )
 
 

@@ -34,7 +34,12 @@ fi
 tmp=$(mktemp -d)   # also the private XDG_RUNTIME_DIR (mode 700)
 xvfb_pid='' viewer_pid=''
 cleanup() {
-    for pid in $viewer_pid $xvfb_pid; do kill "$pid" 2>/dev/null && wait "$pid" 2>/dev/null || true; done
+    set +e   # best effort from here on
+    if [[ -n $viewer_pid ]]; then   # timeout passes the signal on to its process group
+        kill "$viewer_pid" 2>/dev/null; wait "$viewer_pid" 2>/dev/null
+        for _ in $(seq 50); do kill -0 -- "-$viewer_pid" 2>/dev/null || break; sleep 0.1; done
+    fi
+    if [[ -n $xvfb_pid ]]; then kill "$xvfb_pid" 2>/dev/null; wait "$xvfb_pid" 2>/dev/null; fi
     rm -rf "$tmp"
 }
 trap cleanup EXIT
@@ -55,15 +60,16 @@ done
 [[ -s $tmp/display ]] || die "Xvfb did not start within 10 s"
 # RUST_LOG=error keeps the viewer's warning toasts ("running inside Docker",
 # "software rasterizer") out of the picture; what it still logs are errors.
-export DISPLAY=":$(cat "$tmp/display").1" XDG_RUNTIME_DIR=$tmp RUST_LOG=error NO_COLOR=1
+display=$(<"$tmp/display")
+export DISPLAY=":$display.1" XDG_RUNTIME_DIR=$tmp RUST_LOG=error NO_COLOR=1
 unset WAYLAND_DISPLAY
 
 "$rerun" analytics disable >/dev/null 2>&1 || true
 rm -f "$png"
 # --new/--bind: the viewer's local server takes a free port on localhost only,
 # instead of 0.0.0.0:9876 (or handing the file to a viewer already there).
-# timeout signals its whole process group, so the real binary started by the
-# .venv/bin/rerun Python wrapper goes too.
+# timeout runs it in a process group of its own and signals the whole group, so
+# the real binary under the .venv/bin/rerun Python wrapper goes too.
 timeout 60 "$rerun" "$rrd" --renderer vulkan --new --bind 127.0.0.1 \
     --window-size 1280x800 --screenshot-to "$png" >"$tmp/viewer.log" 2>&1 &
 viewer_pid=$!
