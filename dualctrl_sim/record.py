@@ -35,7 +35,7 @@ ENTITIES: dict[str, str] = {
     "world/goal": "the goal pose: the origin, facing +x",
     "world/box/true": "the box at its true pose",
     "world/box/estimate": "the box at the belief mean's pose (translucent)",
-    "world/contact/true": "the true contact point (where the pusher grips)",
+    "world/contact/true": "the pusher, at the true contact point",
     "world/contact/estimate": "the contact point of the belief mean",
     "world/force": "the applied force [Fx, Fy] at the true contact point (0.1 m per N)",
     "world/trajectory/true": "the true centre-of-mass path so far",

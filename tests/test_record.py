@@ -167,7 +167,8 @@ def test_tree_graph_cap_keeps_a_rooted_tree():
 class FakeTreePlanner:
     """Reports made-up tree statistics (and the whole tree when asked), pushing nothing."""
 
-    def __init__(self):
+    def __init__(self, tree_nodes=50):
+        self.tree_nodes = tree_nodes
         self.export_tree = False
         self.rng = np.random.default_rng(1)
         self.asked = []
@@ -179,7 +180,7 @@ class FakeTreePlanner:
             iterations=100, belief_nodes=30, action_nodes=20, max_depth=5, search_time_s=0.01,
             root_actions=self.rng.uniform(-5, 5, (k, 3)), root_n=np.array([40, 30, 20, 9]),
             root_q=self.rng.normal(size=k), chosen=0,
-            tree=random_tree(self.rng, 50) if self.export_tree else None,
+            tree=random_tree(self.rng, self.tree_nodes) if self.export_tree else None,
         )  # fmt: skip
         return np.zeros(3), {"tree": stats}
 
@@ -248,3 +249,15 @@ def test_every_logged_entity_is_documented(mpc_recording, tmp_path):
     )
     logged = (set(chunks) | set(tree_chunks)) - {"/__properties", "/world"}
     assert logged <= documented_paths(), sorted(logged - documented_paths())
+
+
+def test_a_50_step_recording_with_search_size_trees_stays_small(tmp_path):
+    """Trees the size of a 3000-iteration search (6000 nodes), drawn with the default
+    settings (every 10th step, capped at 300 nodes): far below the 20 MB target."""
+    s = Scenario(steps=50)
+    steps = parse_tree_steps("every:10", s.steps)
+    planner = FakeTreePlanner(tree_nodes=6000)
+    result = run_episode(s, PolicySetup("fake", planner), tree_steps=steps)
+    path = write_recording(result, tmp_path / "big.rrd", RecordingOptions(tree_steps=steps))
+    assert path.stat().st_size < 20e6
+    assert len(column(read_back(path), "/tree/graph", "GraphNodes:node_ids")) == 5
