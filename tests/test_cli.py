@@ -38,6 +38,14 @@ def test_run_writes_summary_and_arrays(tmp_path):
     assert "total reward" in p.stdout
 
 
+def test_run_writes_a_recording(tmp_path):
+    rrd = tmp_path / "rec" / "episode.rrd"
+    p = dualctrl("run", "--steps", "5", "--out", tmp_path / "o", "--rrd", rrd, "--quiet")
+    assert p.returncode == 0, p.stderr
+    assert p.stdout == ""
+    assert rrd.stat().st_size > 0
+
+
 def test_config_file_and_user_planner(tmp_path):
     cfg = tmp_path / "s.toml"
     cfg.write_text('steps = 5\nreward_preset = "paper"\n')
@@ -60,6 +68,8 @@ def test_config_file_and_user_planner(tmp_path):
         (None, ["--planner", "no_such_module:X"], "cannot import"),
         (None, ["--process-noise", "abc"], "invalid float value"),
         (None, ["--config", "/nonexistent.toml"], "config file not found"),
+        (None, ["--tree-steps", "every:0"], "--tree-steps: stride must be at least 1"),
+        (None, ["--rrd", "episode.mp4"], "--rrd: expected a path ending in .rrd"),
     ],
 )
 def test_bad_input_is_one_line_and_exit_2(tmp_path, toml, args, message):
