@@ -249,10 +249,12 @@ def _validate(s: Scenario) -> None:
         if not (math.isfinite(value) and value >= 0):
             raise ConfigError(f"{name}: must be a non-negative number, got {value!r}")
 
+    # A zero mass or inertia makes the model singular, so the lower bound must be positive.
     for name in ("dt", "u_max", "param_prior_var", "filter_meas_noise", "ukf_alpha",
-                 "cautious_noise_factor", "terminal_cov_trace", "friction_max"):  # fmt: skip
+                 "cautious_noise_factor", "terminal_cov_trace", "friction_max",
+                 "param_lower_bound"):  # fmt: skip
         positive(name)
-    for name in ("process_noise", "param_drift_factor", "param_lower_bound", "belief_state_var",
+    for name in ("process_noise", "param_drift_factor", "belief_state_var",
                  "meas_noise", "reward_position", "reward_velocity", "reward_input"):  # fmt: skip
         non_negative(name)
     if s.steps < 1:

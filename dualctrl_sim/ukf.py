@@ -339,7 +339,10 @@ def ukf_step(
 @njit(cache=True)
 def divergence_statistic(error: np.ndarray, cov: np.ndarray) -> float:
     """The paper's divergence statistic: the largest component of the estimation error
-    rotated into the covariance's eigenbasis, in units of sqrt(eigenvalue)."""
+    rotated into the covariance's eigenbasis, in units of sqrt(eigenvalue); infinite when
+    the error or the covariance is not finite (a filter that has blown up)."""
+    if not (np.all(np.isfinite(error)) and np.all(np.isfinite(cov))):
+        return math.inf
     w, v = np.linalg.eigh(cov)
     worst = 0.0
     for k in range(w.shape[0]):

@@ -26,6 +26,7 @@ def test_reward_preset_expands_and_clashes():
         ({"steps": 0}, "steps: must be at least 1"),
         ({"steps": 2.5}, "steps: expected an integer"),
         ({"process_noise": -1.0}, "process_noise: must be a non-negative"),
+        ({"param_lower_bound": 0.0}, "param_lower_bound: must be a positive number"),
         ({"process_noise": "high"}, "process_noise: expected a number"),
         ({"truth": "reality"}, "truth: expected one of"),
         ({"init_state_mean": [1, 2]}, "init_state_mean: expected a list of 6"),
@@ -66,8 +67,8 @@ def test_initial_parameters_are_truncated_and_belief_is_the_prior():
 
 
 def test_initial_parameters_follow_the_prior_when_untruncated():
-    s = Scenario(param_lower_bound=0.0)
+    s = Scenario(param_lower_bound=1e-9)
     rng = np.random.default_rng(1)
     p = np.array([s.draw_initial_hyperstate(rng)[6:] for _ in range(20000)])
-    assert abs(p[:, 0].mean() - 1.0) < 0.02  # bound at 0 is ~1.4 sigma: mean barely shifts
+    assert abs(p[:, 0].mean() - 1.0) < 0.02  # a bound near 0 is ~1.4 sigma: mean barely shifts
     assert abs(np.median(p[:, 2]) - 1.0) < 0.02

@@ -76,6 +76,7 @@ def test_divergence_statistic():
     err = rot @ np.array([0.0, 0.6])  # 6 sigma along the thin axis
     assert divergence_statistic(err, cov2) == pytest.approx(6.0)
     assert np.max(np.abs(err) / np.sqrt(np.diag(cov2))) < 5.0  # per-component test would miss it
+    assert divergence_statistic(np.array([np.nan, 0.0]), cov2) == np.inf  # a blown-up filter
 
 
 def test_unknown_backend_rejected():
