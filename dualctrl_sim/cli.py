@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 from typing import Any, NoReturn
@@ -133,6 +134,16 @@ def _print_summary(summary: dict[str, Any], paths: dict[str, Path]) -> None:
     print("\n".join(lines))
 
 
+def _ensure_writable(folder: Path) -> None:
+    """Create ``folder`` if needed and check it can be written, before any work is done."""
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        fail(f"cannot create {folder}: {exc.strerror}")
+    if not os.access(folder, os.W_OK):
+        fail(f"cannot write to {folder}")
+
+
 def _run(args: argparse.Namespace) -> None:
     from dualctrl_sim.episode import run_episode
     from dualctrl_sim.policies import build_policy
@@ -148,6 +159,8 @@ def _run(args: argparse.Namespace) -> None:
     if args.rrd is not None and args.rrd.suffix != ".rrd":
         fail(f"--rrd: expected a path ending in .rrd, got {args.rrd}")
     policy = build_policy(args.planner, scenario)
+    for folder in (args.out, *([args.rrd.parent] if args.rrd is not None else [])):
+        _ensure_writable(folder)
     result = run_episode(scenario, policy, episode=args.episode, tree_steps=tree_steps)
     paths = result.save(args.out)
     if args.rrd is not None:
