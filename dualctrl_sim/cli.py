@@ -134,14 +134,13 @@ def _print_summary(summary: dict[str, Any], paths: dict[str, Path]) -> None:
     print("\n".join(lines))
 
 
-def _ensure_writable(folder: Path) -> None:
-    """Create ``folder`` if needed and check it can be written, before any work is done."""
-    try:
-        folder.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        fail(f"cannot create {folder}: {exc.strerror}")
-    if not os.access(folder, os.W_OK):
-        fail(f"cannot write to {folder}")
+def _check_writable(folder: Path) -> None:
+    """Fail now, before any work, unless ``folder`` exists or can be created, writably."""
+    existing = folder.absolute()
+    while not existing.exists():
+        existing = existing.parent
+    if not existing.is_dir() or not os.access(existing, os.W_OK | os.X_OK):
+        fail(f"cannot write to {folder} ({existing} is not a writable folder)")
 
 
 def _run(args: argparse.Namespace) -> None:
@@ -160,13 +159,18 @@ def _run(args: argparse.Namespace) -> None:
         fail(f"--rrd: expected a path ending in .rrd, got {args.rrd}")
     policy = build_policy(args.planner, scenario)
     for folder in (args.out, *([args.rrd.parent] if args.rrd is not None else [])):
-        _ensure_writable(folder)
+        _check_writable(folder)
     result = run_episode(scenario, policy, episode=args.episode, tree_steps=tree_steps)
-    paths = result.save(args.out)
-    if args.rrd is not None:
-        paths["recording"] = write_recording(
-            result, args.rrd, RecordingOptions(tree_steps=tree_steps)
-        )
+    try:  # the recording first: if its folder fails, no summary claims a finished run
+        recording = None
+        if args.rrd is not None:
+            options = RecordingOptions(tree_steps=tree_steps)
+            recording = write_recording(result, args.rrd, options)
+        paths = result.save(args.out)
+        if recording is not None:
+            paths["recording"] = recording
+    except OSError as exc:  # e.g. a folder that exists on paper only, a full disk
+        fail(f"cannot write the outputs: {exc.strerror or exc} ({exc.filename or ''})")
     if not args.quiet:
         _print_summary(result.summary(), paths)
 

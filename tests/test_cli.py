@@ -70,7 +70,8 @@ def test_config_file_and_user_planner(tmp_path):
         (None, ["--config", "/nonexistent.toml"], "config file not found"),
         (None, ["--tree-steps", "every:0"], "--tree-steps: stride must be at least 1"),
         (None, ["--rrd", "episode.mp4"], "--rrd: expected a path ending in .rrd"),
-        (None, ["--rrd", "/proc/no/such.rrd"], "cannot create /proc/no"),
+        (None, ["--rrd", "/dev/null/such.rrd"], "cannot write to /dev/null"),
+        (None, ["--rrd", "/proc/no/such.rrd"], "cannot write the outputs"),
     ],
 )
 def test_bad_input_is_one_line_and_exit_2(tmp_path, toml, args, message):
