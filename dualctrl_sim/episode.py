@@ -12,9 +12,8 @@ from collections.abc import Collection
 
 import numpy as np
 
-from dualctrl_sim.model import N_HYPER, N_STATE
+from dualctrl_sim.model import N_HYPER, N_STATE, reward_compiled
 from dualctrl_sim.policies import PolicySetup
-from dualctrl_sim.problem import BoxPushProblem
 from dualctrl_sim.results import EpisodeResult
 from dualctrl_sim.scenario import Scenario
 from dualctrl_sim.truth import make_truth
@@ -43,7 +42,9 @@ def run_episode(
     ``tree_steps``: the steps at which a tree planner (one with an ``export_tree``
     attribute) is asked for its whole tree, for the recording."""
     rngs = episode_streams(scenario.seed, episode)
-    problem = BoxPushProblem(scenario)  # scoring only: reward of the true state
+    state_w = scenario.reward_weights.state_vector()
+    input_w = scenario.reward_weights.input_vector()
+    u_bound = scenario.u_bound
     ukf = scenario.make_ukf(noise_factor=policy.filter_noise_factor)
     truth = make_truth(scenario)
     xi0 = scenario.draw_initial_hyperstate(rngs["initial"])
@@ -88,9 +89,9 @@ def run_episode(
         u = np.asarray(u, dtype=float)
         if u.shape != (3,) or not np.all(np.isfinite(u)):
             raise ValueError(f"planner {policy.name!r} returned an invalid input {u!r} at step {t}")
-        u = np.clip(u, problem.u_low, problem.u_high)
+        u = np.clip(u, -u_bound, u_bound)
         actions[t] = u
-        rewards[t] = problem.reward_of_state(true_xi[t], u)
+        rewards[t] = reward_compiled(true_xi[t], u, state_w, input_w)  # scored on the truth
         observations[t] = truth.step(u)
         step = ukf.step(belief, u, observations[t])
         belief = step.belief

@@ -36,18 +36,11 @@ class BoxPushProblem:
         self._input_w = scenario.reward_weights.input_vector()
         self._noise = HyperstateNoise(np.diag(self.ukf.q), self.ukf.lower, self.ukf.upper)
         self._meas_std = np.sqrt(np.diag(self.ukf.r))
-        self._lower = scenario.param_lower
-        self._upper = scenario.param_upper
 
     def reward(self, belief: GaussianBelief, u: np.ndarray) -> float:
         """The paper's reward on the belief mean: R(x_hat, u)."""
-        return reward_compiled(
-            belief.mean, np.asarray(u, dtype=float), self._state_w, self._input_w
-        )
-
-    def reward_of_state(self, hyperstate: np.ndarray, u: np.ndarray) -> float:
-        """The reward of a (true) hyperstate and input, for scoring an episode."""
-        return reward_compiled(hyperstate, np.asarray(u, dtype=float), self._state_w, self._input_w)
+        u = np.asarray(u, dtype=float)
+        return reward_compiled(belief.mean, u, self._state_w, self._input_w)
 
     def is_terminal(self, belief: GaussianBelief) -> bool:
         """A belief whose covariance trace exceeds the scenario's threshold is terminal."""
@@ -60,7 +53,7 @@ class BoxPushProblem:
         filter's measurement noise, and update b with the UKF; the reward is R(b.mean, u)."""
         u = np.asarray(u, dtype=float)
         xi = belief.mean + np.linalg.cholesky(belief.cov) @ rng.standard_normal(belief.mean.size)
-        clip_parameters_into(xi, self._lower, self._upper)
+        clip_parameters_into(xi, self.ukf.lower, self.ukf.upper)
         nxt = self._noise.perturb(f_compiled(xi, u, self.scenario.dt), rng)
         z = h_compiled(nxt, u) + self._meas_std * rng.standard_normal(N_OBS)
         return self.ukf.step(belief, u, z).belief, self.reward(belief, u)

@@ -261,6 +261,14 @@ def _log_world(rec: rr.RecordingStream, result: EpisodeResult, options: Recordin
     idx = _indexes(n, dt)
     ones = np.ones(n, dtype=int)
     z = np.zeros((n, 1))
+    centres = {
+        "true": np.hstack([true[:, [PX, PY]], z]),
+        "estimate": np.hstack([est[:, [PX, PY]], z]),
+    }
+    contacts = {
+        "true": np.hstack([contact_points(true), z]),
+        "estimate": np.hstack([contact_points(est), z]),
+    }
     rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
     rec.log(
         "world/goal",
@@ -280,20 +288,20 @@ def _log_world(rec: rr.RecordingStream, result: EpisodeResult, options: Recordin
             f"world/box/{name}",
             indexes=idx,
             columns=rr.Transform3D.columns(
-                translation=np.column_stack([states[:, PX], states[:, PY], z[:, 0]]),
+                translation=centres[name],
                 quaternion=_quaternions_z(states[:, TH]),
             ),
         )
-        contact = np.hstack([contact_points(states), z])
         rec.send_columns(
             f"world/contact/{name}",
             indexes=idx,
             columns=rr.Points3D.columns(
-                positions=contact, colors=np.tile((*colour, 255), (n, 1)), radii=np.full(n, 0.04)
+                positions=contacts[name],
+                colors=np.tile((*colour, 255), (n, 1)),
+                radii=np.full(n, 0.04),
             ).partition(ones),
         )
-        xy0 = np.column_stack([states[:, PX], states[:, PY], z[:, 0]])
-        paths = [xy0[: k + 1] for k in range(n)]  # the path so far, one strip per step
+        paths = [centres[name][: k + 1] for k in range(n)]  # the path so far, one strip per step
         rec.send_columns(
             f"world/trajectory/{name}",
             indexes=idx,
@@ -301,20 +309,20 @@ def _log_world(rec: rr.RecordingStream, result: EpisodeResult, options: Recordin
                 strips=paths, colors=np.tile((*colour, 255), (n, 1))
             ).partition(ones),
         )
-    contact = np.hstack([contact_points(true[:-1]), z[:-1]])
     force = np.hstack([0.1 * result.action[:, :2], z[:-1]])
     rec.send_columns(
         "world/force",
         indexes=_indexes(n - 1, dt),
-        columns=rr.Arrows3D.columns(origins=contact, vectors=force).partition(ones[:-1]),
+        columns=rr.Arrows3D.columns(origins=contacts["true"][:-1], vectors=force).partition(
+            ones[:-1]
+        ),
     )
     half, quat = position_ellipses(result.belief_cov, options.confidence)
-    centres = np.column_stack([est[:, PX], est[:, PY], z[:, 0]])
     rec.send_columns(
         "world/belief/position",
         indexes=idx,
         columns=rr.Ellipsoids3D.columns(
-            centers=centres,
+            centers=centres["estimate"],
             half_sizes=half,
             quaternions=quat,
             colors=np.tile((*ESTIMATE_COLOUR, 90), (n, 1)),
