@@ -42,7 +42,7 @@ def test_terminal_beliefs():
 def test_linear_model_at_an_estimate():
     s = Scenario()
     problem = BoxPushProblem(s)
-    xi = np.array([0.5, -0.3, 0.2, 0.1, 0.0, -0.4, 1.2, 0.7, 0.9, 0.3, -0.2])
+    xi = np.array([0.5, -0.3, 0.2, 0.1, 0.0, -0.4, 1.2, 0.7, 0.9, 0.3, 0.2])
     model = problem.linear_model(xi)
     a, b = linear_dynamics(xi, s.dt)
     np.testing.assert_array_equal(model.a, a)
@@ -50,3 +50,26 @@ def test_linear_model_at_an_estimate():
     np.testing.assert_array_equal(model.x0, xi[:6])
     np.testing.assert_array_equal(model.state_weights, [50, 50, 50, 0.3, 0.3, 0.3])
     np.testing.assert_array_equal(model.u_max, [5, 5, 5])
+
+
+def test_linear_model_truncates_an_estimate_outside_the_bounds():
+    s = Scenario()
+    problem = BoxPushProblem(s)
+    xi = np.array([0.5, -0.3, 0.2, 0.1, 0.0, -0.4, -1.0, 0.7, 0.9, 0.3, -0.2])
+    inside = xi.copy()
+    inside[6] = inside[10] = s.param_lower_bound
+    model = problem.linear_model(xi)
+    a, b = linear_dynamics(inside, s.dt)
+    np.testing.assert_array_equal(model.a, a)
+    np.testing.assert_array_equal(model.b, b)
+    assert xi[6] == -1.0  # the caller's array is left alone
+
+
+def test_propagate_mean_steps_the_mean_and_keeps_the_covariance():
+    s = Scenario()
+    problem = BoxPushProblem(s)
+    belief = prior_belief(s)
+    u = np.array([1.0, -2.0, 0.5])
+    nxt = problem.propagate_mean(belief, u)
+    np.testing.assert_array_equal(nxt.mean, f_reference(belief.mean, u, s.dt))
+    assert nxt.cov is belief.cov
