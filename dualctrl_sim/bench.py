@@ -1,9 +1,11 @@
-"""Micro-benchmarks of the hot paths (`dualctrl bench`): UKF fast path vs filterpy, the warm
-MPC solve, and f/h evaluations. Medians of many repetitions, after a warm-up, on one core."""
+"""Benchmarks of the hot paths (`dualctrl bench`): UKF fast path vs filterpy, the MPC solve
+(OSQP and the compiled simplex), f/h evaluations, and whole MCTS and QMDP decisions at the
+paper's settings. Medians of many repetitions, after a warm-up, on one core."""
 
 from __future__ import annotations
 
 import time
+import tracemalloc
 from collections.abc import Callable
 
 import numpy as np
@@ -40,6 +42,7 @@ def run_benchmarks(scenario: Scenario | None = None, quick: bool = False) -> dic
     median OSQP iteration count. The MPC solves models at 64 perturbed estimates in turn,
     each warm-started from the previous one's solution."""
     from dualctrl_sim.problem import BoxPushProblem
+    from planners.l1_simplex import SimplexL1MPC
     from planners.mpc import L1MPC, MPCSettings
 
     scenario = scenario or Scenario()
@@ -67,8 +70,12 @@ def run_benchmarks(scenario: Scenario | None = None, quick: bool = False) -> dic
 
     mpc_us = median_us(mpc_step, reps // 3)
 
+    simplex = SimplexL1MPC(MPCSettings(horizon=scenario.mpc_horizon))
+    simplex_us = median_us(lambda: simplex.solve(models[next(counter) % len(models)]), reps)
+
     xi = belief.mean
-    return {
+    return tree_benchmarks(scenario, quick) | {
+        "mpc_simplex_us": simplex_us,
         "ukf_fast_us": ukf_fast,
         "ukf_filterpy_us": ukf_ref,
         "ukf_speedup": ukf_ref / ukf_fast,
@@ -79,3 +86,36 @@ def run_benchmarks(scenario: Scenario | None = None, quick: bool = False) -> dic
         "f_reference_us": median_us(lambda: f_reference(xi, u, scenario.dt), reps),
         "h_reference_us": median_us(lambda: h_reference(xi, u), reps),
     }
+
+
+def tree_benchmarks(scenario: Scenario, quick: bool = False) -> dict[str, float]:
+    """Median wall time of one MCTS and one QMDP decision at the scenario's tree settings
+    (the paper's by default), over the beliefs of the first steps of an MPC episode (the
+    search is compiled before the clock starts), and the peak memory one MCTS search
+    allocates (its tree and temporaries, by ``tracemalloc``)."""
+    from dualctrl_sim.episode import episode_streams, run_episode
+    from dualctrl_sim.policies import build_policy
+
+    steps = 3 if quick else 10
+    history = run_episode(scenario.replace(steps=steps), build_policy("mpc", scenario))
+    pairs = zip(history.belief_mean, history.belief_cov, strict=True)
+    beliefs = [GaussianBelief(m, c) for m, c in pairs]
+    out: dict[str, float] = {}
+    for kind in ("mcts", "qmdp"):
+        planner = build_policy(kind, scenario).planner
+        rng = episode_streams(scenario.seed, 0)["planner"]
+        planner.act(beliefs[0], rng)  # compiles the search
+        times = []
+        for belief in beliefs[:steps] * (1 if quick else 2):
+            t0 = time.perf_counter()
+            planner.act(belief, rng)
+            times.append(time.perf_counter() - t0)
+        out[f"{kind}_decision_ms"] = float(np.median(times) * 1e3)
+        if kind == "mcts":
+            tracemalloc.start()
+            _, info = planner.act(beliefs[0], rng)
+            out["mcts_search_peak_mb"] = tracemalloc.get_traced_memory()[1] / 2**20
+            tracemalloc.stop()
+            out["mcts_belief_nodes"] = float(info["tree"].belief_nodes)
+            out["mcts_action_nodes"] = float(info["tree"].action_nodes)
+    return out

@@ -27,6 +27,13 @@ SCENARIO_OPTIONS = {
     "horizon": "mpc_horizon",
     "cautious_factor": "cautious_noise_factor",
     "ukf_backend": "ukf_backend",
+    "iterations": "tree_iterations",
+    "depth": "tree_depth",
+    "exploration": "tree_exploration",
+    "k_action": "tree_k_action",
+    "k_state": "tree_k_state",
+    "discount": "tree_discount",
+    "time_budget_ms": "tree_time_budget_ms",
 }
 
 
@@ -52,7 +59,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument(
         "--planner",
         default="mpc",
-        help="mpc, mpc-oracle, mpc-cautious, or package.module:ClassName",
+        help="mcts, qmdp, mpc, mpc-oracle, mpc-cautious, or package.module:ClassName",
     )
     run.add_argument(
         "--config", type=Path, help="TOML file of scenario settings (CLI options override it)"
@@ -78,6 +85,20 @@ def build_parser() -> argparse.ArgumentParser:
     )
     run.add_argument(
         "--ukf-backend", choices=["fast", "filterpy"], help="UKF implementation (default: fast)"
+    )
+    tree = run.add_argument_group("tree search (mcts, qmdp; defaults: the paper's)")
+    tree.add_argument("--iterations", type=int, help="search iterations per decision (3000)")
+    tree.add_argument("--depth", type=int, help="depth limit of the tree (12)")
+    tree.add_argument("--exploration", type=float, help="UCB exploration constant c (27)")
+    tree.add_argument(
+        "--k-action", type=float, help="action widening k_a (16.85: 22 actions at 3000 visits)"
+    )
+    tree.add_argument(
+        "--k-state", type=float, help="state widening k_s (3.83: 5 beliefs at 3000 visits)"
+    )
+    tree.add_argument("--discount", type=float, help="discount factor (0.99; the code's: 0.95)")
+    tree.add_argument(
+        "--time-budget-ms", type=float, help="wall-clock cap per decision in ms (none)"
     )
     run.add_argument(
         "--out",

@@ -240,6 +240,7 @@ def clip_parameters_into(xi: np.ndarray, lower: np.ndarray, upper: np.ndarray) -
 # ----------------------------------------------------------------------------------------
 
 
+@njit(cache=True)
 def linear_dynamics(xi_hat: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
     """``(A, B)`` of the Euler step at the estimate ``xi_hat`` (parameters and angle frozen).
 

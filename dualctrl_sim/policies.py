@@ -7,10 +7,15 @@ import importlib
 from collections.abc import Callable
 from dataclasses import dataclass
 
+from dualctrl_sim.model import N_INPUT, N_STATE
 from dualctrl_sim.problem import BoxPushProblem
 from dualctrl_sim.scenario import ConfigError, Scenario
+from planners.actions import mixed_actions, mpc_actions, uniform_actions
 from planners.base import Planner
+from planners.leaf_values import immediate_reward_value, rollout_value_estimate
+from planners.mcts import MCTSPlanner
 from planners.mpc import MPCPlanner, MPCSettings
+from planners.qmdp import QMDPPlanner
 
 
 @dataclass(frozen=True)
@@ -29,12 +34,31 @@ def _mpc(problem: BoxPushProblem) -> MPCPlanner:
     return MPCPlanner(problem, MPCSettings(horizon=problem.scenario.mpc_horizon))
 
 
+def _tree(problem: BoxPushProblem, planner_class: type[MCTSPlanner] | type[QMDPPlanner]):
+    """A tree planner as in the paper: new actions uniform from the input box, or with
+    probability ``tree_mpc_probability`` MPC's at a hyperstate sampled from the node's
+    belief; leaves valued by the scenario's ``tree_leaf_value``."""
+    scenario = problem.scenario
+    settings = scenario.search_settings()
+    model = problem.tree_model()
+    uniform = uniform_actions()
+    mpc = mpc_actions(N_STATE, N_INPUT, scenario.mpc_horizon)
+    actions = mixed_actions(uniform, mpc, scenario.tree_mpc_probability)
+    if scenario.tree_leaf_value == "rollout":
+        value = rollout_value_estimate(model, uniform, settings.discount)
+    else:
+        value = immediate_reward_value(model, settings.discount)
+    return planner_class(model, actions, value, settings)
+
+
 POLICIES: dict[str, Callable[[BoxPushProblem], PolicySetup]] = {
     "mpc": lambda p: PolicySetup("mpc", _mpc(p)),
     "mpc-oracle": lambda p: PolicySetup("mpc-oracle", _mpc(p), observes_truth=True),
     "mpc-cautious": lambda p: PolicySetup(
         "mpc-cautious", _mpc(p), filter_noise_factor=p.scenario.cautious_noise_factor
     ),
+    "mcts": lambda p: PolicySetup("mcts", _tree(p, MCTSPlanner)),
+    "qmdp": lambda p: PolicySetup("qmdp", _tree(p, QMDPPlanner)),
 }
 
 

@@ -7,6 +7,8 @@ and, for MPC, the linear model with L1 cost at an estimate.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 from numba import njit
 
@@ -21,8 +23,8 @@ from dualctrl_sim.model import (
     reward_compiled,
 )
 from dualctrl_sim.scenario import Scenario
-from dualctrl_sim.ukf import UKF, cholesky_lower_into, factor_or_repair
-from planners.base import GaussianBelief, LinearL1Model
+from dualctrl_sim.ukf import UKF, cholesky_lower_into, factor_or_repair, ukf_step
+from planners.base import GaussianBelief, LinearL1Model, TreeModel
 
 _DRAWS = 2 * N_HYPER + N_OBS  # normals per generative step: sample, process noise, sensor
 
@@ -63,58 +65,117 @@ def _simulated_observation(
     return z
 
 
+class PushData(NamedTuple):
+    """What the compiled kernels of the push need: the step, the noise standard
+    deviations of the generative model, the parameter bounds, the UKF's noise and weights,
+    the reward weights, the input bound and the terminal covariance trace."""
+
+    dt: float
+    noise_std: np.ndarray
+    meas_std: np.ndarray
+    lower: np.ndarray
+    upper: np.ndarray
+    q: np.ndarray
+    r: np.ndarray
+    wm: np.ndarray
+    wc: np.ndarray
+    gamma: float
+    state_w: np.ndarray
+    input_w: np.ndarray
+    u_max: np.ndarray
+    terminal_trace: float
+
+
+@njit(cache=True)
+def _generate(d, mean, cov, u, rng):
+    """G(b, u) as a kernel: the UKF update on a simulated observation, and R(b.mean, u)."""
+    normals = rng.standard_normal(_DRAWS)
+    z = _simulated_observation(
+        mean, cov, u, normals, d.dt, d.noise_std, d.meas_std, d.lower, d.upper
+    )
+    new_mean, new_cov, _ = ukf_step(
+        mean, cov, u, z, d.dt, d.q, d.r, d.wm, d.wc, d.gamma, d.lower, d.upper
+    )
+    return new_mean, new_cov, reward_compiled(mean, u, d.state_w, d.input_w)
+
+
+@njit(cache=True)
+def _propagate(d, mean, cov, u):
+    """QMDP's step: the mean hyperstate stepped by ``f`` without noise, and R(mean, u)."""
+    return f_compiled(mean, u, d.dt), reward_compiled(mean, u, d.state_w, d.input_w)
+
+
+@njit(cache=True)
+def _is_terminal(d, mean, cov):
+    return np.trace(cov) > d.terminal_trace
+
+
+@njit(cache=True)
+def _reward(d, mean, u):
+    return reward_compiled(mean, u, d.state_w, d.input_w)
+
+
+@njit(cache=True)
+def _linearise(d, estimate):
+    """The linear model at ``estimate`` with its parameters truncated to their bounds."""
+    xi = estimate.copy()
+    clip_parameters_into(xi, d.lower, d.upper)
+    a, b = linear_dynamics(xi, d.dt)
+    return a, b, xi[:N_STATE].copy(), d.state_w, d.input_w, d.u_max
+
+
 class BoxPushProblem:
-    """The planar push of the paper as a belief MDP and a linearisable problem."""
+    """The planar push of the paper as a belief MDP (compiled kernels for tree search, and
+    the same kernels behind the Python methods) and a linearisable problem for MPC.
+
+    Tree search always steps beliefs with the compiled UKF, whatever the scenario's
+    ``ukf_backend`` (which applies to the episode's filter).
+    """
 
     def __init__(self, scenario: Scenario, ukf: UKF | None = None) -> None:
         self.scenario = scenario
         self.ukf = ukf or scenario.make_ukf()
         self.u_low = -scenario.u_bound
         self.u_high = scenario.u_bound
-        self._state_w = scenario.reward_weights.state_vector()
-        self._input_w = scenario.reward_weights.input_vector()
-        self._noise_std = np.sqrt(np.diag(self.ukf.q))
-        self._meas_std = np.sqrt(np.diag(self.ukf.r))
+        f = self.ukf
+        self._data = PushData(
+            float(scenario.dt), np.sqrt(np.diag(f.q)), np.sqrt(np.diag(f.r)), f.lower, f.upper,
+            f.q, f.r, f.wm, f.wc, float(f.gamma), scenario.reward_weights.state_vector(),
+            scenario.reward_weights.input_vector(), scenario.u_bound,
+            float(scenario.terminal_cov_trace),
+        )  # fmt: skip
+
+    def tree_model(self) -> TreeModel:
+        """The belief MDP as the compiled tree search takes it."""
+        return TreeModel(
+            self._data, _generate, _propagate, _is_terminal, _reward, _linearise,
+            self.u_low, self.u_high,
+        )  # fmt: skip
 
     def reward(self, belief: GaussianBelief, u: np.ndarray) -> float:
         """The paper's reward on the belief mean: R(x_hat, u)."""
-        u = np.asarray(u, dtype=float)
-        return reward_compiled(belief.mean, u, self._state_w, self._input_w)
+        return _reward(self._data, belief.mean, np.asarray(u, dtype=float))
 
     def is_terminal(self, belief: GaussianBelief) -> bool:
         """A belief whose covariance trace exceeds the scenario's threshold is terminal."""
-        return belief.cov.trace() > self.scenario.terminal_cov_trace
+        return _is_terminal(self._data, belief.mean, belief.cov)
 
     def generate(
         self, belief: GaussianBelief, u: np.ndarray, rng: np.random.Generator
     ) -> tuple[GaussianBelief, float]:
         """G(b, u): sample a hyperstate from b, step it with process noise, observe it with the
         filter's measurement noise, and update b with the UKF; the reward is R(b.mean, u)."""
-        u = np.asarray(u, dtype=float)
-        z = _simulated_observation(
-            belief.mean, belief.cov, u, rng.standard_normal(_DRAWS), self.scenario.dt,
-            self._noise_std, self._meas_std, self.ukf.lower, self.ukf.upper,
-        )  # fmt: skip
-        return self.ukf.step(belief, u, z).belief, self.reward(belief, u)
+        mean, cov, r = _generate(self._data, belief.mean, belief.cov, np.asarray(u, float), rng)
+        return GaussianBelief(mean, cov), r
 
     def propagate_mean(self, belief: GaussianBelief, u: np.ndarray) -> GaussianBelief:
         """QMDP's step below the root: the mean stepped by ``f`` without noise (the
         parameters stay as they are), the covariance unchanged."""
-        return GaussianBelief(
-            f_compiled(belief.mean, np.asarray(u, dtype=float), self.scenario.dt), belief.cov
-        )
+        mean, _ = _propagate(self._data, belief.mean, belief.cov, np.asarray(u, dtype=float))
+        return GaussianBelief(mean, belief.cov)
 
     def linear_model(self, estimate: np.ndarray) -> LinearL1Model:
         """Certainty-equivalent linear model at a hyperstate estimate (parameters frozen,
         truncated to their bounds first, as a sample from a belief may lie outside them)."""
-        estimate = np.array(estimate, dtype=float)
-        clip_parameters_into(estimate, self.ukf.lower, self.ukf.upper)
-        a, b = linear_dynamics(estimate, self.scenario.dt)
-        return LinearL1Model(
-            a=a,
-            b=b,
-            x0=np.array(estimate[:N_STATE], dtype=float),
-            state_weights=self._state_w,
-            input_weights=self._input_w,
-            u_max=self.scenario.u_bound,
-        )
+        a, b, x0, state_w, input_w, u_max = _linearise(self._data, np.asarray(estimate, float))
+        return LinearL1Model(a, b, x0, state_w, input_w, u_max)

@@ -20,8 +20,16 @@ import numpy as np
 from dualctrl_sim.model import N_HYPER, N_OBS, N_PARAM, N_STATE, REWARD_PRESETS, RewardWeights
 from dualctrl_sim.ukf import BACKENDS, UKF, UKFSettings
 from planners.base import GaussianBelief
+from planners.tree_search import (
+    PAPER_ALPHA,
+    PAPER_ITERATIONS,
+    PAPER_K_ACTION,
+    PAPER_K_STATE,
+    SearchSettings,
+)
 
 TRUTHS = ("linear",)
+LEAF_VALUES = ("immediate", "rollout")
 
 
 class ConfigError(ValueError):
@@ -64,6 +72,32 @@ class Scenario:
     mpc_horizon: int = 12
     cautious_noise_factor: float = 2.0  # mpc-cautious: the filter's process noise x factor
     terminal_cov_trace: float = 1000.0  # a belief with a larger covariance trace is terminal
+    # Tree search (mcts, qmdp): MCTS.jl's DPW settings; defaults are the paper's tuned ones.
+    tree_iterations: int = PAPER_ITERATIONS
+    tree_depth: int = 12
+    tree_exploration: float = 27.0
+    tree_k_action: float = PAPER_K_ACTION  # 22 actions per belief after 3000 visits
+    tree_alpha_action: float = PAPER_ALPHA
+    tree_k_state: float = PAPER_K_STATE  # 5 beliefs per action after 3000 visits
+    tree_alpha_state: float = PAPER_ALPHA
+    tree_discount: float = 0.99  # the paper; the authors' code used 0.95
+    tree_time_budget_ms: float = math.inf  # wall-clock cap per decision (inf: none)
+    tree_mpc_probability: float = 0.2  # share of new actions proposed by MPC (else uniform)
+    tree_leaf_value: str = "immediate"  # immediate: R(b, 0) / (1 - discount); rollout
+
+    def search_settings(self) -> SearchSettings:
+        """The tree-search settings of this scenario."""
+        return SearchSettings(
+            iterations=self.tree_iterations,
+            depth=self.tree_depth,
+            exploration=self.tree_exploration,
+            k_action=self.tree_k_action,
+            alpha_action=self.tree_alpha_action,
+            k_state=self.tree_k_state,
+            alpha_state=self.tree_alpha_state,
+            discount=self.tree_discount,
+            time_budget_ms=self.tree_time_budget_ms,
+        )
 
     def __post_init__(self) -> None:
         _validate(self)
@@ -263,6 +297,16 @@ def _validate(s: Scenario) -> None:
         raise ConfigError(f"mpc_horizon: must be at least 1, got {s.mpc_horizon}")
     if s.seed < 0:
         raise ConfigError(f"seed: must be non-negative, got {s.seed}")
+    try:
+        s.search_settings()
+    except ValueError as exc:
+        raise ConfigError(f"tree_{exc}") from None  # its fields are the tree_* settings
+    if not 0 <= s.tree_mpc_probability <= 1:
+        raise ConfigError(f"tree_mpc_probability: must be in [0, 1], got {s.tree_mpc_probability}")
+    if s.tree_leaf_value not in LEAF_VALUES:
+        raise ConfigError(
+            f"tree_leaf_value: expected one of {list(LEAF_VALUES)}, got {s.tree_leaf_value!r}"
+        )
     if s.truth not in TRUTHS:
         raise ConfigError(f"truth: expected one of {list(TRUTHS)}, got {s.truth!r}")
     if s.ukf_backend not in BACKENDS:

@@ -1,87 +1,87 @@
-"""Action proposals for tree search (``next_action`` in MCTS.jl's terms).
+"""Action proposals for tree search (``next_action`` in MCTS.jl's terms), as compiled
+plug-ins.
 
 The paper's proposal (Section "Implementation Details") is epsilon-greedy: with probability
-0.8 an action drawn uniformly from the input box, otherwise the certainty-equivalent MPC
-action for a hyperstate sampled from the node's belief. Each piece is a callable
-``(belief, rng) -> u`` so that others (the bounding heuristic) plug in the same way.
+0.8 an action drawn uniformly from the input box, each input independently, otherwise the
+certainty-equivalent MPC action for a hyperstate sampled from the node's belief. Each piece
+is a :class:`~planners.tree_search.Plugin`, and :func:`mixed_actions` combines any two, so
+other proposals (the bounding heuristic) plug in the same way.
 """
 
 from __future__ import annotations
 
-from typing import Protocol
-
 import numpy as np
+from numba import njit
 
-from planners.base import GaussianBelief, LinearisableProblem, LinearL1Model
-from planners.mpc import MPCSolution
-from planners.tree_search import ActionGenerator
-
-
-class UniformActions:
-    """Every input drawn independently and uniformly from ``[u_low, u_high]``."""
-
-    def __init__(self, u_low: np.ndarray, u_high: np.ndarray) -> None:
-        self.u_low = np.asarray(u_low, dtype=float)
-        self.width = np.asarray(u_high, dtype=float) - self.u_low
-        if not np.all(np.isfinite(self.width)) or np.any(self.width < 0):
-            raise ValueError("uniform actions need a finite, non-empty input box")
-
-    def __call__(self, belief: GaussianBelief, rng: np.random.Generator) -> np.ndarray:
-        """A uniform draw from the input box (``belief`` is unused)."""
-        return self.u_low + self.width * rng.random(self.u_low.size)
+from planners.l1_simplex import OPTIMAL, model_check, new_workspace, solve_kernel
+from planners.tree_search import Plugin
 
 
-class MPCSolver(Protocol):
-    """What :class:`MPCActions` needs of an MPC solver (``planners.mpc.L1MPC`` or any
-    other exact solver of the same LP)."""
-
-    def solve(self, model: LinearL1Model) -> MPCSolution:
-        """Plan on ``model``."""
-        ...
+@njit
+def uniform_action(params, model, mean, cov, rng):
+    """Every input drawn independently and uniformly from the model's input box."""
+    low, high = model.u_low, model.u_high
+    return low + (high - low) * rng.random(low.size)
 
 
-def sample_belief(belief: GaussianBelief, rng: np.random.Generator) -> np.ndarray:
-    """A draw from ``N(mean, cov)``; a covariance that is not numerically positive
-    definite is sampled through its eigen-decomposition with negative eigenvalues zeroed."""
-    z = rng.standard_normal(belief.mean.size)
+def uniform_actions() -> Plugin:
+    """The uniform proposal."""
+    return Plugin(uniform_action, ())
+
+
+@njit(cache=True)
+def sample_belief(mean, cov, rng):
+    """A draw from ``N(mean, cov)``; a covariance that is not numerically positive definite
+    is sampled through its eigen-decomposition with negative eigenvalues zeroed."""
+    z = rng.standard_normal(mean.size)
     try:
-        return belief.mean + np.linalg.cholesky(belief.cov) @ z
-    except np.linalg.LinAlgError:
-        w, v = np.linalg.eigh(belief.cov)
-        return belief.mean + v @ (np.sqrt(np.maximum(w, 0.0)) * z)
+        root = np.linalg.cholesky(cov)
+    except Exception:  # numba can only catch exceptions by class Exception
+        w, v = np.linalg.eigh(cov)
+        root = v * np.sqrt(np.maximum(w, 0.0))
+    return mean + root @ z
 
 
-class MPCActions:
-    """The first input of certainty-equivalent MPC planned at a hyperstate sampled from the
-    belief (the problem maps the sample to its linear model, truncating it to its domain).
-    ``calls`` counts the solves; ``solver.fallbacks`` those that failed."""
+@njit
+def mpc_action(params, model, mean, cov, rng):
+    """MPC's first input, planned exactly (compiled simplex) on the model's linearisation at
+    a hyperstate sampled from the belief; the zero input (clipped to the box) when the
+    model is not finite or the solve fails. ``params[-1]`` counts calls and failures."""
+    work, counts = params
+    counts[0] += 1
+    a, b, x0, wx, wu, umax = model.linearise(model.data, sample_belief(mean, cov, rng))
+    if model_check(a, b, x0, wx, wu, umax) == 0:
+        status = solve_kernel(
+            a, b, x0, wx, wu, umax, work.tab, work.fwork, work.iwork, work.powers,
+            work.max_iter, work.inputs, work.states, work.info,
+        )  # fmt: skip
+        if status == OPTIMAL:
+            return work.inputs[0].copy()
+    counts[1] += 1
+    return np.minimum(np.maximum(np.zeros(model.u_low.size), model.u_low), model.u_high)
 
-    def __init__(self, problem: LinearisableProblem, solver: MPCSolver) -> None:
-        self.problem = problem
-        self.solver = solver
-        self.calls = 0
 
-    def __call__(self, belief: GaussianBelief, rng: np.random.Generator) -> np.ndarray:
-        """MPC's first input at a sample of ``belief``."""
-        self.calls += 1
-        return self.solver.solve(self.problem.linear_model(sample_belief(belief, rng))).u0
+def mpc_actions(states: int, inputs: int, horizon: int) -> Plugin:
+    """The MPC proposal for a model whose linearisation has ``states`` states and
+    ``inputs`` inputs, planning ``horizon`` steps ahead. Its ``params[-1]`` is the array
+    ``[calls, failures]``, counted over the plug-in's life."""
+    return Plugin(mpc_action, (new_workspace(states, inputs, horizon), np.zeros(2, np.int64)))
 
 
-class MixedActions:
+@njit
+def mixed_action(params, model, mean, cov, rng):
+    """The alternative proposal with the given probability, otherwise the primary one."""
+    probability, primary, primary_params, alternative, alternative_params = params
+    if rng.random() < probability:
+        return alternative(alternative_params, model, mean, cov, rng)
+    return primary(primary_params, model, mean, cov, rng)
+
+
+def mixed_actions(primary: Plugin, alternative: Plugin, probability: float) -> Plugin:
     """``alternative`` with probability ``probability``, otherwise ``primary``: the paper's
-    epsilon-greedy proposal is ``MixedActions(UniformActions(...), MPCActions(...), 0.2)``."""
-
-    def __init__(
-        self, primary: ActionGenerator, alternative: ActionGenerator, probability: float
-    ) -> None:
-        if not 0.0 <= probability <= 1.0:
-            raise ValueError(f"probability must be in [0, 1], got {probability}")
-        self.primary = primary
-        self.alternative = alternative
-        self.probability = probability
-
-    def __call__(self, belief: GaussianBelief, rng: np.random.Generator) -> np.ndarray:
-        """One proposal from either generator."""
-        if rng.random() < self.probability:
-            return self.alternative(belief, rng)
-        return self.primary(belief, rng)
+    proposal is ``mixed_actions(uniform_actions(), mpc_actions(6, 3, 12), 0.2)``."""
+    if not 0.0 <= probability <= 1.0:
+        raise ValueError(f"probability must be in [0, 1], got {probability}")
+    params = (float(probability), primary.kernel, primary.params, alternative.kernel,
+              alternative.params)  # fmt: skip
+    return Plugin(mixed_action, params)

@@ -1,12 +1,14 @@
 """The problem protocol planners are written against, and the planner protocol itself.
 
 Planners know nothing of boxes: a problem hands them a Gaussian belief, an input box, a
-reward and (for MPC) a linear model with L1 weights at a given estimate. Anything that
+reward, a generative model of the belief MDP (as compiled kernels, for tree search) and
+(for MPC) a linear model with L1 weights at a given estimate. Anything that
 implements these protocols can be planned on, including a 1-D toy with a known answer.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, NamedTuple, Protocol, runtime_checkable
 
@@ -42,25 +44,33 @@ class LinearisableProblem(Protocol):
         ...
 
 
-class BeliefMDP(Protocol):
-    """A belief MDP given by a generative model: ``G(b, u, rng) -> (b', r)``."""
+class TreeModel(NamedTuple):
+    """A belief MDP as the compiled tree search needs it: the problem's data and its
+    kernels, each a numba-compiled function (``@numba.njit``) taking ``data`` first.
+    ``mean``/``cov`` are a Gaussian belief's arrays, ``u`` an input, ``rng`` a
+    ``numpy.random.Generator`` (numba draws from the same stream).
 
+    - ``generate(data, mean, cov, u, rng) -> (mean', cov', reward)``: a successor belief
+      drawn from ``T(. | b, u)`` and the reward of ``(b, u)``: the belief MDP's ``G``.
+    - ``propagate(data, mean, cov, u) -> (mean', reward)``: the mean stepped by the
+      deterministic model, as if it were the true state (QMDP below the root).
+    - ``is_terminal(data, mean, cov) -> bool``: planning stops at this belief.
+    - ``reward(data, mean, u) -> float``: the reward of ``u`` at a belief with this mean.
+    - ``linearise(data, state) -> (A, B, x0, state_weights, input_weights, u_max)``: the
+      linear model with L1 cost at a point of the state space, as in
+      :class:`LinearL1Model` (for MPC proposals inside the tree).
+
+    ``u_low``/``u_high`` bound the inputs.
+    """
+
+    data: tuple
+    generate: Callable
+    propagate: Callable
+    is_terminal: Callable
+    reward: Callable
+    linearise: Callable
     u_low: np.ndarray
     u_high: np.ndarray
-
-    def generate(
-        self, belief: GaussianBelief, u: np.ndarray, rng: np.random.Generator
-    ) -> tuple[GaussianBelief, float]:
-        """A successor belief drawn from ``T(. | b, u)`` and the reward of ``(b, u)``."""
-        ...
-
-    def reward(self, belief: GaussianBelief, u: np.ndarray) -> float:
-        """The reward of taking ``u`` in belief ``b``."""
-        ...
-
-    def is_terminal(self, belief: GaussianBelief) -> bool:
-        """Whether planning stops at this belief (e.g. it has become uninformative)."""
-        ...
 
 
 @dataclass(frozen=True)

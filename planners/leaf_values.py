@@ -1,51 +1,58 @@
-"""Value estimates for new leaves of a tree search (``estimate_value`` in MCTS.jl's terms).
+"""Value estimates for new leaves of a tree search (``estimate_value`` in MCTS.jl's terms),
+as compiled plug-ins.
 
 The authors' default is the reward of the leaf belief under the zero input, as if it were
 received forever: ``R(b, 0) / (1 - discount)``. A rollout estimator is the usual
-alternative: follow a policy for the remaining depth with the problem's generative model.
+alternative: follow a proposal policy for the remaining depth with the problem's
+generative model, then add that tail value.
 """
 
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
-from planners.base import BeliefMDP, GaussianBelief
-from planners.tree_search import ActionGenerator
-
-
-class ImmediateRewardValue:
-    """``R(b, 0) / (1 - discount)``: the leaf's reward with the zero input, forever."""
-
-    def __init__(self, problem: BeliefMDP, discount: float) -> None:
-        self.problem = problem
-        self.scale = 1.0 / (1.0 - discount)
-        self.zero = np.clip(np.zeros_like(problem.u_low), problem.u_low, problem.u_high)
-
-    def __call__(self, belief: GaussianBelief, remaining: int, rng: np.random.Generator) -> float:
-        """The leaf's value (``remaining`` and ``rng`` are unused)."""
-        return self.scale * self.problem.reward(belief, self.zero)
+from planners.base import TreeModel
+from planners.tree_search import Plugin
 
 
-class RolloutValue:
-    """The discounted return of ``policy`` over the remaining depth, simulated with the
-    problem's generative model, plus the immediate-reward value at the rollout's end (so a
-    rollout of depth 0 is :class:`ImmediateRewardValue`)."""
+def _zero_input(model: TreeModel) -> np.ndarray:
+    return np.clip(np.zeros_like(model.u_low), model.u_low, model.u_high)
 
-    def __init__(self, problem: BeliefMDP, policy: ActionGenerator, discount: float) -> None:
-        self.problem = problem
-        self.policy = policy
-        self.discount = discount
-        self.tail = ImmediateRewardValue(problem, discount)
 
-    def __call__(self, belief: GaussianBelief, remaining: int, rng: np.random.Generator) -> float:
-        """One rollout's discounted return from ``belief``."""
-        total, weight = 0.0, 1.0
-        for _ in range(remaining):
-            if self.problem.is_terminal(belief):
-                return total
-            belief, r = self.problem.generate(belief, self.policy(belief, rng), rng)
-            total += weight * r
-            weight *= self.discount
-        if self.problem.is_terminal(belief):
+@njit
+def immediate_value(params, model, mean, cov, remaining, rng):
+    """``R(b, 0) / (1 - discount)``."""
+    scale, zero = params
+    return scale * model.reward(model.data, mean, zero)
+
+
+def immediate_reward_value(model: TreeModel, discount: float) -> Plugin:
+    """The leaf's reward with the zero input (clipped to the box), received forever."""
+    return Plugin(immediate_value, (1.0 / (1.0 - discount), _zero_input(model)))
+
+
+@njit
+def rollout_value(params, model, mean, cov, remaining, rng):
+    """The discounted return of the policy over ``remaining`` steps of the generative
+    model, plus the immediate-reward value where the rollout ends (0 at a terminal)."""
+    discount, scale, zero, policy, policy_params = params
+    total, weight = 0.0, 1.0
+    for _ in range(remaining):
+        if model.is_terminal(model.data, mean, cov):
             return total
-        return total + weight * self.tail(belief, 0, rng)
+        u = policy(policy_params, model, mean, cov, rng)
+        mean, cov, r = model.generate(model.data, mean, cov, u, rng)
+        total += weight * r
+        weight *= discount
+    if model.is_terminal(model.data, mean, cov):
+        return total
+    return total + weight * scale * model.reward(model.data, mean, zero)
+
+
+def rollout_value_estimate(model: TreeModel, policy: Plugin, discount: float) -> Plugin:
+    """Rollouts of ``policy`` (a ``next_action`` plug-in), so a rollout of depth 0 is
+    :func:`immediate_reward_value`."""
+    params = (float(discount), 1.0 / (1.0 - discount), _zero_input(model), policy.kernel,
+              policy.params)  # fmt: skip
+    return Plugin(rollout_value, params)

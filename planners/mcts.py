@@ -8,45 +8,22 @@ teaching it the parameters.
 
 from __future__ import annotations
 
-import numpy as np
-
-from planners.base import BeliefMDP, GaussianBelief
-from planners.tree_search import (
-    ActionGenerator,
-    SearchSettings,
-    TreeSearch,
-    TreeSearchPlanner,
-    ValueEstimator,
-)
-
-
-class BeliefTransition:
-    """Every step is a draw from the belief MDP: ``problem.generate(b, u, rng)``."""
-
-    def __init__(self, problem: BeliefMDP) -> None:
-        self.problem = problem
-
-    def step(
-        self, belief: GaussianBelief, u: np.ndarray, depth: int, rng: np.random.Generator
-    ) -> tuple[GaussianBelief, float]:
-        """A successor belief and the reward, at any depth."""
-        return self.problem.generate(belief, u, rng)
-
-    def deterministic(self, depth: int) -> bool:
-        """Belief transitions are random (the observation is)."""
-        return False
+from planners.base import TreeModel
+from planners.tree_search import Plugin, SearchSettings, TreeSearch, TreeSearchPlanner
 
 
 class MCTSPlanner(TreeSearchPlanner):
     """MCTS with double progressive widening over beliefs, proposing actions with
-    ``next_action`` and valuing new leaves with ``estimate_value``."""
+    ``next_action`` and valuing new leaves with ``estimate_value``: the DPW core of
+    :mod:`planners.tree_search` with belief updates at every level."""
 
     def __init__(
         self,
-        problem: BeliefMDP,
-        next_action: ActionGenerator,
-        estimate_value: ValueEstimator,
+        model: TreeModel,
+        next_action: Plugin,
+        estimate_value: Plugin,
         settings: SearchSettings | None = None,
     ) -> None:
-        transition = BeliefTransition(problem)
-        super().__init__(TreeSearch(problem, transition, next_action, estimate_value, settings))
+        settings = settings or SearchSettings()
+        search = TreeSearch(model, next_action, estimate_value, settings, settings.depth)
+        super().__init__(search)

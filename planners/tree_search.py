@@ -2,16 +2,20 @@
 
 One search core serves both tree planners of the paper: MCTS-DPW (every transition is a
 belief update, :mod:`planners.mcts`) and QMDP tree search (only the first one is,
-:mod:`planners.qmdp`). They differ only in the :class:`Transition` they plug in. The
-algorithm is that of MCTS.jl's DPW solver (``src/dpw.jl``): UCB action selection, action
-widening ``k_a N^alpha_a``, state widening ``k_s N^alpha_s``, a depth limit, a discount,
-an iteration count and an optional wall-clock budget, and the root action of highest Q.
-Behaviour is varied by plugging functions in, as there: ``next_action`` proposes a new
-action at a belief node (:mod:`planners.actions`), ``estimate_value`` values a new leaf
-(:mod:`planners.leaf_values`).
+:mod:`planners.qmdp`); they differ only in ``belief_levels``, the number of levels below
+the root whose transitions are belief updates (deeper ones step the mean with the
+problem's deterministic model). The algorithm is that of MCTS.jl's DPW solver
+(``src/dpw.jl``): UCB action selection, action widening ``k_a N^alpha_a``, state widening
+``k_s N^alpha_s``, a depth limit, a discount, an iteration count and an optional
+wall-clock budget, and the root action of highest Q. Behaviour is varied by plugging
+kernels in, as there: ``next_action`` proposes a new action at a belief node
+(:mod:`planners.actions`), ``estimate_value`` values a new leaf (:mod:`planners.leaf_values`).
 
-The tree lives in flat Python lists indexed by node number (belief nodes and action nodes
-numbered separately), which keeps the inner loop free of per-node objects.
+The search runs compiled: the problem is a :class:`planners.base.TreeModel` of numba
+kernels, the plug-ins are :class:`Plugin` kernels, and the whole descent and backup of an
+iteration happen in one numba function. The tree lives in preallocated flat arrays (node
+lists as linked lists through sibling indices), grown between chunks of iterations; the
+wall-clock budget is checked between chunks too, as compiled code has no clock.
 """
 
 from __future__ import annotations
@@ -20,17 +24,23 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import Any, NamedTuple
 
+import numba
 import numpy as np
+from numba import njit
+from numba.core.registry import CPUDispatcher
 
-from planners.base import BeliefMDP, GaussianBelief, TreeArrays, TreeStatistics
+from planners.base import GaussianBelief, TreeArrays, TreeModel, TreeStatistics
 
-ActionGenerator = Callable[[GaussianBelief, np.random.Generator], np.ndarray]
-"""``next_action(belief, rng) -> u``: a new action to try at a belief node."""
 
-ValueEstimator = Callable[[GaussianBelief, int, np.random.Generator], float]
-"""``estimate_value(belief, remaining_depth, rng) -> value`` of a new leaf."""
+class Plugin(NamedTuple):
+    """A compiled plug-in of the search and its parameters (a tuple handed to it first).
+    ``next_action`` kernels: ``(params, model, mean, cov, rng) -> u``; ``estimate_value``
+    kernels: ``(params, model, mean, cov, remaining_depth, rng) -> value``."""
+
+    kernel: Callable
+    params: tuple
 
 
 def widening_constant(count: float, iterations: int, alpha: float) -> float:
@@ -44,6 +54,7 @@ PAPER_ITERATIONS = 3000
 PAPER_ALPHA = 1.0 / 30.0
 PAPER_K_ACTION = widening_constant(22, PAPER_ITERATIONS, PAPER_ALPHA)
 PAPER_K_STATE = widening_constant(5, PAPER_ITERATIONS, PAPER_ALPHA)
+CHUNK = 64  # iterations per compiled call; the time budget is checked between calls
 
 
 @dataclass(frozen=True)
@@ -52,7 +63,7 @@ class SearchSettings:
     "Implementation Details": 3000 iterations, 22 actions per belief, 5 beliefs per action,
     depth 12, exploration constant 27, discount 0.99, alpha 1/30 for both widenings).
     ``time_budget_ms`` stops the search early once that much wall time has passed (``inf``:
-    never); at least one iteration always runs."""
+    never); the budget is checked every 64 iterations, and the first 64 always run."""
 
     iterations: int = PAPER_ITERATIONS
     depth: int = 12
@@ -66,227 +77,358 @@ class SearchSettings:
 
     def __post_init__(self) -> None:
         if self.iterations < 1:
-            raise ValueError(f"iterations must be at least 1, got {self.iterations}")
+            raise ValueError(f"iterations: must be at least 1, got {self.iterations}")
         if self.depth < 1:
-            raise ValueError(f"depth must be at least 1, got {self.depth}")
+            raise ValueError(f"depth: must be at least 1, got {self.depth}")
         checks = {
-            "exploration": self.exploration >= 0,
-            "k_action": self.k_action > 0,
-            "k_state": self.k_state > 0,
-            "alpha_action": 0 <= self.alpha_action <= 1,
-            "alpha_state": 0 <= self.alpha_state <= 1,
-            "discount": 0 < self.discount < 1,
-            "time_budget_ms": self.time_budget_ms > 0,
+            "exploration": (self.exploration >= 0, "a non-negative number"),
+            "k_action": (self.k_action > 0, "a positive number"),
+            "k_state": (self.k_state > 0, "a positive number"),
+            "alpha_action": (0 <= self.alpha_action <= 1, "in [0, 1]"),
+            "alpha_state": (0 <= self.alpha_state <= 1, "in [0, 1]"),
+            "discount": (0 < self.discount < 1, "in (0, 1)"),
+            "time_budget_ms": (self.time_budget_ms > 0, "positive (inf: no budget)"),
         }
-        for name, ok in checks.items():
+        for name, (ok, allowed) in checks.items():
             value = getattr(self, name)
-            if not ok or math.isnan(value):
-                raise ValueError(f"{name} out of range: {value}")
+            if not ok or math.isnan(value) or (name != "time_budget_ms" and math.isinf(value)):
+                raise ValueError(f"{name}: must be {allowed}, got {value}")
 
 
-class Transition(Protocol):
-    """How the search steps from a belief node: a generative model ``(b', r)`` for the node
-    at ``depth`` below the root, and whether that step is deterministic there (then every
-    action node keeps a single child, as DPW with repeated-state detection would)."""
+class _Tree(NamedTuple):
+    """The search tree as flat arrays. Belief node ``i``: ``b_mean[i]``, ``b_cov[i]``,
+    visits, depth, parent action (-1 at the root), the reward of the transition into it,
+    its action children as a list (head, tail, count) linked through ``a_next``. Action
+    node ``j``: input ``a_u[j]``, visits, Q, parent belief, its belief children (head,
+    tail, count) linked through ``b_next``. ``count`` holds the numbers of belief and action
+    nodes and the deepest belief level reached."""
 
-    def step(
-        self, belief: GaussianBelief, u: np.ndarray, depth: int, rng: np.random.Generator
-    ) -> tuple[GaussianBelief, float]:
-        """The successor of ``belief`` under ``u`` and the reward of the step."""
-        ...
+    b_mean: np.ndarray
+    b_cov: np.ndarray
+    b_n: np.ndarray
+    b_depth: np.ndarray
+    b_parent: np.ndarray
+    b_reward: np.ndarray
+    b_head: np.ndarray
+    b_tail: np.ndarray
+    b_kids: np.ndarray
+    b_next: np.ndarray
+    a_u: np.ndarray
+    a_n: np.ndarray
+    a_q: np.ndarray
+    a_parent: np.ndarray
+    a_head: np.ndarray
+    a_tail: np.ndarray
+    a_kids: np.ndarray
+    a_next: np.ndarray
+    count: np.ndarray
 
-    def deterministic(self, depth: int) -> bool:
-        """Whether ``step`` from a node at ``depth`` always gives the same successor."""
-        ...
+
+def _new_tree(belief_capacity: int, action_capacity: int, states: int, inputs: int) -> _Tree:
+    def ints(size: int) -> np.ndarray:
+        return np.full(size, -1, dtype=np.int64)
+
+    nb, na = belief_capacity, action_capacity
+    return _Tree(
+        np.empty((nb, states)), np.empty((nb, states, states)), np.zeros(nb, np.int64),
+        np.zeros(nb, np.int64), ints(nb), np.zeros(nb), ints(nb), ints(nb),
+        np.zeros(nb, np.int64), ints(nb),
+        np.empty((na, inputs)), np.zeros(na, np.int64), np.zeros(na), ints(na), ints(na),
+        ints(na), np.zeros(na, np.int64), ints(na),
+        np.zeros(3, np.int64),
+    )  # fmt: skip
 
 
-class _Tree:
-    """The search tree as parallel lists. Belief node ``i``: ``belief[i]``, visits
-    ``b_n[i]``, action children ``b_children[i]``, depth, parent action node (-1 at the
-    root) and the keys of its actions (for repeat detection). Action node ``j``: input
-    ``action[j]``, ``a_n[j]``, ``a_q[j]``, distinct belief children, transitions
-    ``(child, reward)`` in the order they were drawn, parent belief node."""
+def _grown(tree: _Tree, beliefs_needed: int, actions_needed: int) -> _Tree:
+    """``tree`` with room for that many more belief and action nodes (copied into larger
+    arrays when it has not)."""
+    nb, na = int(tree.count[0]), int(tree.count[1])
+    cap_b, cap_a = tree.b_mean.shape[0], tree.a_u.shape[0]
+    if nb + beliefs_needed <= cap_b and na + actions_needed <= cap_a:
+        return tree
+    new_b = max(cap_b, 2 * (nb + beliefs_needed))
+    new_a = max(cap_a, 2 * (na + actions_needed))
+    bigger = _new_tree(new_b, new_a, tree.b_mean.shape[1], tree.a_u.shape[1])
+    for name, old in zip(_Tree._fields, tree, strict=True):
+        if name == "count":
+            bigger.count[:] = old
+        elif name.startswith("b_"):
+            getattr(bigger, name)[:nb] = old[:nb]
+        else:
+            getattr(bigger, name)[:na] = old[:na]
+    return bigger
 
-    def __init__(self, root: GaussianBelief) -> None:
-        self.belief: list[GaussianBelief] = []
-        self.b_n: list[int] = []
-        self.b_children: list[list[int]] = []
-        self.b_depth: list[int] = []
-        self.b_parent: list[int] = []
-        self.b_keys: list[set[bytes]] = []
-        self.action: list[np.ndarray] = []
-        self.a_n: list[int] = []
-        self.a_q: list[float] = []
-        self.a_children: list[list[int]] = []
-        self.a_transitions: list[list[tuple[int, float]]] = []
-        self.a_parent: list[int] = []
-        self.max_depth = 0
-        self.add_belief(root, -1, 0)
 
-    def add_belief(self, belief: GaussianBelief, parent: int, depth: int) -> int:
-        self.belief.append(belief)
-        self.b_n.append(0)
-        self.b_children.append([])
-        self.b_depth.append(depth)
-        self.b_parent.append(parent)
-        self.b_keys.append(set())
-        self.max_depth = max(self.max_depth, depth)
-        return len(self.belief) - 1
+@njit(cache=True)
+def _add_belief(tree, mean, cov, parent, depth, reward):
+    i = tree.count[0]
+    tree.count[0] = i + 1
+    tree.b_mean[i] = mean
+    tree.b_cov[i] = cov
+    tree.b_n[i] = 0
+    tree.b_depth[i] = depth
+    tree.b_parent[i] = parent
+    tree.b_reward[i] = reward
+    tree.b_head[i] = tree.b_tail[i] = -1
+    tree.b_kids[i] = 0
+    tree.b_next[i] = -1
+    if depth > tree.count[2]:
+        tree.count[2] = depth
+    if parent >= 0:  # append to the parent action's children
+        if tree.a_tail[parent] < 0:
+            tree.a_head[parent] = i
+        else:
+            tree.b_next[tree.a_tail[parent]] = i
+        tree.a_tail[parent] = i
+        tree.a_kids[parent] += 1
+    return i
 
-    def add_action(self, node: int, u: np.ndarray) -> None:
-        """Add ``u`` below belief ``node`` unless it is already there (DPW's repeat check)."""
-        key = u.tobytes()
-        if key in self.b_keys[node]:
+
+@njit(cache=True)
+def _add_action(tree, node, u):
+    """Add ``u`` below belief ``node`` unless it is there already (DPW's repeat check)."""
+    j = tree.b_head[node]
+    while j >= 0:
+        same = True
+        for k in range(u.shape[0]):
+            if tree.a_u[j, k] != u[k]:
+                same = False
+                break
+        if same:
             return
-        self.b_keys[node].add(key)
-        self.action.append(u)
-        self.a_n.append(0)
-        self.a_q.append(0.0)
-        self.a_children.append([])
-        self.a_transitions.append([])
-        self.a_parent.append(node)
-        self.b_children[node].append(len(self.action) - 1)
+        j = tree.a_next[j]
+    j = tree.count[1]
+    tree.count[1] = j + 1
+    tree.a_u[j] = u
+    tree.a_n[j] = 0
+    tree.a_q[j] = 0.0
+    tree.a_parent[j] = node
+    tree.a_head[j] = tree.a_tail[j] = -1
+    tree.a_kids[j] = 0
+    tree.a_next[j] = -1
+    if tree.b_tail[node] < 0:
+        tree.b_head[node] = j
+    else:
+        tree.a_next[tree.b_tail[node]] = j
+    tree.b_tail[node] = j
+    tree.b_kids[node] += 1
 
-    def arrays(self, states: int, inputs: int) -> TreeArrays:
-        """The tree as :class:`TreeArrays`: belief nodes first (in creation order, so node 0
-        is the root), then action nodes. ``depth`` counts levels of the drawn tree: a belief
-        ``d`` transitions below the root is at ``2d``, its actions at ``2d + 1``."""
-        nb, na = len(self.belief), len(self.action)
-        b_parent = np.asarray(self.b_parent, dtype=int)
-        a_parent = np.asarray(self.a_parent, dtype=int)
-        b_depth = np.asarray(self.b_depth, dtype=int)
-        parent = np.concatenate((np.where(b_parent >= 0, b_parent + nb, -1), a_parent))
-        action = np.full((nb + na, inputs), np.nan)
-        if na:
-            action[nb:] = np.asarray(self.action)
-        mean = np.full((nb + na, states), np.nan)
-        mean[:nb] = np.asarray([b.mean for b in self.belief])
-        return TreeArrays(
-            parent=parent,
-            depth=np.concatenate((2 * b_depth, 2 * b_depth[a_parent] + 1)),
-            is_action=np.concatenate((np.zeros(nb, bool), np.ones(na, bool))),
-            n=np.concatenate((self.b_n, self.a_n)).astype(int),
-            q=np.concatenate((np.full(nb, np.nan), self.a_q)),
-            action=action,
-            belief_mean=mean,
-        )
+
+@njit(cache=True)
+def _ucb_choice(tree, node, c):
+    """The action of highest ``Q + c sqrt(log N / N_a)`` below ``node``; an untried one
+    first, the earliest added among equals."""
+    total = tree.b_n[node]
+    log_total = math.log(total) if total > 0 else 0.0
+    best, best_value = -1, -math.inf
+    j = tree.b_head[node]
+    while j >= 0:
+        n = tree.a_n[j]
+        if n == 0:
+            return j
+        value = tree.a_q[j] + c * math.sqrt(log_total / n)
+        if value > best_value:
+            best, best_value = j, value
+        j = tree.a_next[j]
+    return best
+
+
+@njit(cache=True)
+def _nth_child(tree, a, k):
+    i = tree.a_head[a]
+    for _ in range(k):
+        i = tree.b_next[i]
+    return i
+
+
+@njit  # not cached: it takes kernels as arguments (see module docstring)
+def _iterate(
+    model, next_action, action_params, estimate_value, value_params, tree, settings,
+    belief_levels, iterations, rng, path_b, path_a, path_r,
+):  # fmt: skip
+    """Run ``iterations`` DPW iterations on ``tree`` (MCTS.jl's ``simulate``, with the
+    recursion unrolled into a descent that records its path and a backup along it)."""
+    depth_limit, c, k_a, alpha_a, k_s, alpha_s, gamma = settings
+    for _ in range(iterations):
+        node, remaining, length, leaf = 0, depth_limit, 0, 0.0
+        while True:
+            mean, cov = tree.b_mean[node], tree.b_cov[node]
+            if model.is_terminal(model.data, mean, cov):
+                leaf = 0.0
+                break
+            if remaining == 0:
+                leaf = estimate_value(value_params, model, mean, cov, 0, rng)
+                break
+            if tree.b_kids[node] <= k_a * tree.b_n[node] ** alpha_a:
+                _add_action(tree, node, next_action(action_params, model, mean, cov, rng))
+            a = _ucb_choice(tree, node, c)
+            path_b[length], path_a[length] = node, a
+            depth = tree.b_depth[node]
+            kids = tree.a_kids[a]
+            stochastic = depth < belief_levels
+            if kids == 0 or (stochastic and kids <= k_s * tree.a_n[a] ** alpha_s):
+                u = tree.a_u[a]
+                if stochastic:
+                    m2, c2, r = model.generate(model.data, mean, cov, u, rng)
+                else:
+                    m2, r = model.propagate(model.data, mean, cov, u)
+                    c2 = cov
+                child = _add_belief(tree, m2, c2, a, depth + 1, r)
+                path_r[length] = r
+                length += 1
+                leaf = estimate_value(value_params, model, m2, c2, remaining - 1, rng)
+                break
+            child = tree.a_head[a] if kids == 1 else _nth_child(tree, a, int(rng.random() * kids))
+            path_r[length] = tree.b_reward[child]
+            length += 1
+            node, remaining = child, remaining - 1
+        q = leaf
+        for i in range(length - 1, -1, -1):
+            q = path_r[i] + gamma * q
+            b, a = path_b[i], path_a[i]
+            tree.b_n[b] += 1
+            tree.a_n[a] += 1
+            tree.a_q[a] += (q - tree.a_q[a]) / tree.a_n[a]
+
+
+def _require_compiled(kind: str, fn: Any) -> None:
+    if not isinstance(fn, CPUDispatcher):
+        raise TypeError(f"{kind} must be a numba-compiled function (@numba.njit), got {fn!r}")
 
 
 class TreeSearch:
-    """DPW on ``problem`` with the given transition model, action proposals and leaf
-    values. ``search`` builds a fresh tree from a root belief and returns the root action
-    of highest Q with the search's statistics."""
+    """DPW on a :class:`TreeModel` with the given action proposals and leaf values;
+    ``belief_levels`` levels below the root step by belief updates, deeper ones by the
+    deterministic mean step. ``search`` builds a fresh tree from a root belief and returns
+    the root action of highest Q with the search's statistics.
+
+    The search kernel is compiled for the model's and plug-ins' kernels at the first
+    search (a few seconds; numba cannot cache code that takes functions as arguments), in
+    ``compile_time_s``, before that search's clock and budget start."""
 
     def __init__(
         self,
-        problem: BeliefMDP,
-        transition: Transition,
-        next_action: ActionGenerator,
-        estimate_value: ValueEstimator,
+        model: TreeModel,
+        next_action: Plugin,
+        estimate_value: Plugin,
         settings: SearchSettings | None = None,
+        belief_levels: int | None = None,
     ) -> None:
-        self.problem = problem
-        self.transition = transition
+        for name in ("generate", "propagate", "is_terminal", "reward", "linearise"):
+            _require_compiled(f"TreeModel.{name}", getattr(model, name))
+        _require_compiled("next_action", next_action.kernel)
+        _require_compiled("estimate_value", estimate_value.kernel)
+        self.model = model
         self.next_action = next_action
         self.estimate_value = estimate_value
         self.settings = settings or SearchSettings()
+        self.belief_levels = self.settings.depth if belief_levels is None else belief_levels
+        self.compile_time_s: float | None = None  # set by the first search
+        self._kernel: Callable | None = None
 
     def search(
         self, root: GaussianBelief, rng: np.random.Generator, export_tree: bool = False
     ) -> tuple[np.ndarray, TreeStatistics]:
         """Run the iterations (or until the time budget) from ``root``; the chosen input is
         the zero input, clipped to the box, when the root is terminal."""
+        s = self.settings
+        mean = np.array(root.mean, dtype=float)
+        cov = np.array(root.cov, dtype=float)
+        first = min(s.iterations, CHUNK)
+        tree = _new_tree(min(s.iterations, 4096) + 1, first * s.depth + 1, mean.size,
+                         self.model.u_low.size)  # fmt: skip
+        _add_belief(tree, mean, cov, -1, 0, 0.0)
+        compiled = (s.depth, s.exploration, s.k_action, s.alpha_action, s.k_state,
+                    s.alpha_state, s.discount)  # fmt: skip
+        path_b = np.empty(s.depth, np.int64)
+        path_a = np.empty(s.depth, np.int64)
+        path_r = np.empty(s.depth)
+
+        def arguments(chunk: int) -> tuple:
+            return (
+                self.model, self.next_action.kernel, self.next_action.params,
+                self.estimate_value.kernel, self.estimate_value.params, tree, compiled,
+                self.belief_levels, chunk, rng, path_b, path_a, path_r,
+            )  # fmt: skip
+
+        if self._kernel is None:  # compile before the clock starts
+            compile_start = time.perf_counter()
+            signature = tuple(numba.typeof(v) for v in arguments(1))
+            # The compiled entry point, called directly: the dispatcher would type every
+            # argument again at each call (~0.3 ms for these nested tuples).
+            self._kernel = _iterate.compile(signature)
+            self.compile_time_s = time.perf_counter() - compile_start
         start = time.perf_counter()
-        deadline = start + self.settings.time_budget_ms / 1e3
-        tree = _Tree(root)
-        iterations = 0
-        while iterations < self.settings.iterations:
-            self._simulate(tree, 0, self.settings.depth, rng)
-            iterations += 1
+        deadline = start + s.time_budget_ms / 1e3
+        done = 0
+        while done < s.iterations:
+            chunk = min(CHUNK, s.iterations - done)
+            tree = _grown(tree, chunk, chunk * s.depth)
+            self._kernel(*arguments(chunk))
+            done += chunk
             if time.perf_counter() >= deadline:
                 break
         elapsed = time.perf_counter() - start
-        children = tree.b_children[0]
-        root_q = np.array([tree.a_q[j] for j in children])
-        if children:
+        return self._choice(tree, done, elapsed, export_tree)
+
+    def _choice(
+        self, tree: _Tree, iterations: int, elapsed: float, export_tree: bool
+    ) -> tuple[np.ndarray, TreeStatistics]:
+        """The root action of highest Q (the first added among equals) and the statistics."""
+        children = _children(tree, 0)
+        root_q = tree.a_q[children]
+        if children.size:
             chosen = int(np.argmax(root_q))
-            u = tree.action[children[chosen]].copy()
+            u = tree.a_u[children[chosen]].copy()
         else:
             chosen = -1
-            u = np.clip(np.zeros_like(self.problem.u_low), self.problem.u_low, self.problem.u_high)
-        inputs = self.problem.u_low.size
+            low, high = self.model.u_low, self.model.u_high
+            u = np.clip(np.zeros_like(low), low, high)
         stats = TreeStatistics(
             iterations=iterations,
-            belief_nodes=len(tree.belief),
-            action_nodes=len(tree.action),
-            max_depth=tree.max_depth,
+            belief_nodes=int(tree.count[0]),
+            action_nodes=int(tree.count[1]),
+            max_depth=int(tree.count[2]),
             search_time_s=elapsed,
-            root_actions=np.array([tree.action[j] for j in children]).reshape(-1, inputs),
-            root_n=np.array([tree.a_n[j] for j in children], dtype=int),
-            root_q=root_q,
+            root_actions=tree.a_u[children].copy(),
+            root_n=tree.a_n[children].copy(),
+            root_q=root_q.copy(),
             chosen=chosen,
-            tree=tree.arrays(root.mean.size, inputs) if export_tree else None,
+            tree=_arrays(tree) if export_tree else None,
         )
         return u, stats
 
-    def _simulate(self, tree: _Tree, node: int, remaining: int, rng: np.random.Generator) -> float:
-        """One DPW descent from belief ``node`` with ``remaining`` steps to the depth limit;
-        returns the discounted return it observed (MCTS.jl's ``simulate``)."""
-        s = self.settings
-        belief = tree.belief[node]
-        if self.problem.is_terminal(belief):
-            return 0.0
-        depth = tree.b_depth[node]
-        if remaining == 0:
-            return self.estimate_value(belief, 0, rng)
 
-        children = tree.b_children[node]
-        total = tree.b_n[node]
-        if len(children) <= s.k_action * total**s.alpha_action:
-            tree.add_action(node, np.asarray(self.next_action(belief, rng), dtype=float))
-        a = _ucb_choice(children, tree.a_n, tree.a_q, total, s.exploration)
-
-        successors = tree.a_children[a]
-        transitions = tree.a_transitions[a]
-        n_a = tree.a_n[a]
-        new_node = False
-        if not successors or (
-            len(successors) <= s.k_state * n_a**s.alpha_state
-            and not self.transition.deterministic(depth)
-        ):
-            nxt, r = self.transition.step(belief, tree.action[a], depth, rng)
-            child = tree.add_belief(nxt, a, depth + 1)
-            successors.append(child)
-            new_node = True
-        elif len(successors) == 1:
-            child, r = transitions[0]
-        else:
-            child, r = transitions[int(rng.random() * len(transitions))]
-        transitions.append((child, r))
-
-        if new_node:
-            future = self.estimate_value(tree.belief[child], remaining - 1, rng)
-        else:
-            future = self._simulate(tree, child, remaining - 1, rng)
-        q = r + s.discount * future
-        tree.b_n[node] = total + 1
-        tree.a_n[a] = n_a + 1
-        tree.a_q[a] += (q - tree.a_q[a]) / (n_a + 1)
-        return q
+def _children(tree: _Tree, node: int) -> np.ndarray:
+    """The action children of belief ``node`` in the order they were added."""
+    out = []
+    j = int(tree.b_head[node])
+    while j >= 0:
+        out.append(j)
+        j = int(tree.a_next[j])
+    return np.array(out, dtype=np.int64)
 
 
-def _ucb_choice(children: list[int], a_n: list[int], a_q: list[float], total: int, c: float) -> int:
-    """The child of highest ``Q + c sqrt(log N / N_a)``; an untried child first."""
-    log_total = math.log(total) if total > 0 else 0.0
-    best, best_value = children[0], -math.inf
-    for j in children:
-        n = a_n[j]
-        if n == 0:
-            return j
-        value = a_q[j] + c * math.sqrt(log_total / n)
-        if value > best_value:
-            best, best_value = j, value
-    return best
+def _arrays(tree: _Tree) -> TreeArrays:
+    """The tree as :class:`TreeArrays`: belief nodes first (in creation order, so node 0 is
+    the root), then action nodes. ``depth`` counts levels of the drawn tree: a belief ``d``
+    transitions below the root is at ``2d``, its actions at ``2d + 1``."""
+    nb, na = int(tree.count[0]), int(tree.count[1])
+    b_parent, a_parent = tree.b_parent[:nb], tree.a_parent[:na]
+    b_depth = tree.b_depth[:nb]
+    action = np.full((nb + na, tree.a_u.shape[1]), np.nan)
+    action[nb:] = tree.a_u[:na]
+    mean = np.full((nb + na, tree.b_mean.shape[1]), np.nan)
+    mean[:nb] = tree.b_mean[:nb]
+    return TreeArrays(
+        parent=np.concatenate((np.where(b_parent >= 0, b_parent + nb, -1), a_parent)),
+        depth=np.concatenate((2 * b_depth, 2 * b_depth[a_parent] + 1)),
+        is_action=np.concatenate((np.zeros(nb, bool), np.ones(na, bool))),
+        n=np.concatenate((tree.b_n[:nb], tree.a_n[:na])),
+        q=np.concatenate((np.full(nb, np.nan), tree.a_q[:na])),
+        action=action,
+        belief_mean=mean,
+    )
 
 
 class TreeSearchPlanner:
@@ -306,7 +448,7 @@ class TreeSearchPlanner:
             "tree": stats,
             "search_time_ms": 1e3 * stats.search_time_s,
             "iterations": stats.iterations,
-            "terminal_root": stats.chosen < 0,
+            "fallback": stats.chosen < 0,  # a terminal root: the zero input
         }
         return u, info
 

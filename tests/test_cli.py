@@ -72,6 +72,10 @@ def test_config_file_and_user_planner(tmp_path):
         (None, ["--rrd", "episode.mp4"], "--rrd: expected a path ending in .rrd"),
         (None, ["--rrd", "/dev/null/such.rrd"], "cannot write to /dev/null"),
         (None, ["--rrd", "/proc/no/such.rrd"], "cannot write the outputs"),
+        (None, ["--planner", "mcts", "--iterations", "0"], "tree_iterations: must be at least 1"),
+        (None, ["--planner", "qmdp", "--discount", "1.5"], "tree_discount: must be in (0, 1)"),
+        (None, ["--time-budget-ms", "-5"], "tree_time_budget_ms: must be positive"),
+        ("tree_leaf_value = 'mean'\n", [], "tree_leaf_value: expected one of"),
     ],
 )
 def test_bad_input_is_one_line_and_exit_2(tmp_path, toml, args, message):
@@ -94,5 +98,6 @@ def test_bench_json(tmp_path):
     p = dualctrl("bench", "--quick", "--json", out)
     assert p.returncode == 0, p.stderr
     data = json.loads(out.read_text())
-    for key in ("ukf_fast_us", "ukf_filterpy_us", "ukf_speedup", "mpc_solve_us"):
+    keys = ("ukf_fast_us", "ukf_filterpy_us", "ukf_speedup", "mpc_solve_us", "mpc_simplex_us")
+    for key in (*keys, "mcts_decision_ms", "qmdp_decision_ms", "mcts_search_peak_mb"):
         assert data[key] > 0

@@ -4,18 +4,20 @@ import math
 
 import numpy as np
 import pytest
-from toy_problems import DriftToZero, FiniteActions, UnknownGainSign, gain_sign_episode
+from toy_problems import UnknownGainSign, drift_to_zero, finite_actions, gain_sign_episode
 
-from planners.actions import MixedActions, MPCActions, UniformActions
+from planners.actions import mixed_actions, mpc_actions, uniform_actions
 from planners.base import GaussianBelief, Planner
-from planners.leaf_values import ImmediateRewardValue, RolloutValue
+from planners.leaf_values import immediate_reward_value, rollout_value_estimate
 from planners.mcts import MCTSPlanner
-from planners.mpc import L1MPC, MPCPlanner, MPCSettings
+from planners.mpc import MPCPlanner, MPCSettings
 from planners.qmdp import QMDPPlanner
 from planners.tree_search import (
     PAPER_K_ACTION,
     PAPER_K_STATE,
+    Plugin,
     SearchSettings,
+    TreeSearch,
     widening_constant,
 )
 
@@ -23,10 +25,15 @@ PLANNERS = {"mcts": MCTSPlanner, "qmdp": QMDPPlanner}
 START = GaussianBelief(np.array([3.0]), np.array([[0.01]]))
 
 
-def toy_planner(kind, problem, settings, actions=None):
-    actions = actions or UniformActions(problem.u_low, problem.u_high)
-    value = ImmediateRewardValue(problem, settings.discount)
-    return PLANNERS[kind](problem, actions, value, settings)
+def toy_planner(kind, model, settings, actions=None):
+    actions = actions or uniform_actions()
+    value = immediate_reward_value(model, settings.discount)
+    return PLANNERS[kind](model, actions, value, settings)
+
+
+def call(plugin, *args):
+    """Call a plug-in's kernel directly, as the search does."""
+    return plugin.kernel(plugin.params, *args)
 
 
 def widening_counts(k: float, alpha: float, visits: int, first_always: bool = False) -> int:
@@ -42,7 +49,7 @@ def widening_counts(k: float, alpha: float, visits: int, first_always: bool = Fa
 @pytest.mark.parametrize("kind", PLANNERS)
 def test_chooses_the_known_best_first_action(kind):
     settings = SearchSettings(iterations=400, depth=6, exploration=3.0, discount=0.9)
-    planner = toy_planner(kind, DriftToZero(), settings, FiniteActions([-1, 0, 1]))
+    planner = toy_planner(kind, drift_to_zero(), settings, finite_actions([-1, 0, 1]))
     u, info = planner.act(START, np.random.default_rng(0))
     np.testing.assert_array_equal(u, [-1.0])
     stats = info["tree"]
@@ -62,7 +69,7 @@ def test_children_follow_the_widening_law_exactly(
         iterations=600, depth=5, exploration=2.0, discount=0.95, k_action=k_action,
         alpha_action=alpha_action, k_state=k_state, alpha_state=alpha_state,
     )  # fmt: skip
-    planner = toy_planner(kind, DriftToZero(), settings)
+    planner = toy_planner(kind, drift_to_zero(), settings)
     planner.export_tree = True
     _, info = planner.act(START, np.random.default_rng(1))
     tree = info["tree"].tree
@@ -86,7 +93,7 @@ def test_root_action_is_the_one_of_highest_q(kind):
     differs_from_most_visited = 0
     for seed in range(6):
         settings = SearchSettings(iterations=200, depth=4, exploration=8.0, discount=0.9)
-        planner = toy_planner(kind, DriftToZero(sigma=1.0), settings)
+        planner = toy_planner(kind, drift_to_zero(sigma=1.0), settings)
         u, info = planner.act(START, np.random.default_rng(seed))
         stats = info["tree"]
         assert stats.chosen == int(np.argmax(stats.root_q))
@@ -100,7 +107,7 @@ def test_same_seed_same_action_and_tree(kind):
     settings = SearchSettings(iterations=300, depth=6, exploration=3.0, discount=0.95)
     runs = []
     for _ in range(2):
-        planner = toy_planner(kind, UnknownGainSign(), settings)
+        planner = toy_planner(kind, UnknownGainSign().model, settings)
         planner.export_tree = True
         runs.append(planner.act(UnknownGainSign().prior(2.0), np.random.default_rng(7)))
     (u1, i1), (u2, i2) = runs
@@ -116,7 +123,7 @@ def test_same_seed_same_action_and_tree(kind):
 
 def test_tree_statistics_describe_the_search():
     settings = SearchSettings(iterations=500, depth=3, exploration=3.0, discount=0.95)
-    planner = toy_planner("mcts", DriftToZero(), settings)
+    planner = toy_planner("mcts", drift_to_zero(), settings)
     assert isinstance(planner, Planner)
     _, info = planner.act(START, np.random.default_rng(2))
     stats = info["tree"]
@@ -137,7 +144,7 @@ def test_tree_statistics_describe_the_search():
 
 def test_qmdp_is_a_belief_update_only_below_the_root():
     settings = SearchSettings(iterations=400, depth=6, exploration=3.0, discount=0.95)
-    planner = toy_planner("qmdp", UnknownGainSign(), settings)
+    planner = toy_planner("qmdp", UnknownGainSign().model, settings)
     planner.export_tree = True
     _, info = planner.act(UnknownGainSign().prior(2.0), np.random.default_rng(3))
     tree = info["tree"].tree
@@ -155,21 +162,17 @@ def test_qmdp_is_a_belief_update_only_below_the_root():
 
 def test_time_budget_stops_the_search_early():
     settings = SearchSettings(iterations=10**7, depth=6, time_budget_ms=30.0)
-    planner = toy_planner("mcts", DriftToZero(), settings)
+    planner = toy_planner("mcts", drift_to_zero(), settings)
     _, info = planner.act(START, np.random.default_rng(0))
     assert 1 <= info["tree"].iterations < 10**7
     assert info["tree"].search_time_s < 1.0
 
 
 def test_terminal_root_gives_the_zero_input():
-    class AlwaysTerminal(DriftToZero):
-        def is_terminal(self, belief):
-            return True
-
-    planner = toy_planner("mcts", AlwaysTerminal(), SearchSettings(iterations=20))
+    planner = toy_planner("mcts", drift_to_zero(terminal=True), SearchSettings(iterations=20))
     u, info = planner.act(START, np.random.default_rng(0))
     np.testing.assert_array_equal(u, [0.0])
-    assert info["terminal_root"] and info["tree"].root_actions.shape == (0, 1)
+    assert info["fallback"] and info["tree"].root_actions.shape == (0, 1)
 
 
 def test_information_gathering_beats_certainty_equivalence():
@@ -182,8 +185,8 @@ def test_information_gathering_beats_certainty_equivalence():
         alpha_action=0.3, k_state=2.0, alpha_state=0.3,
     )  # fmt: skip
     planners = {
-        "mcts": toy_planner("mcts", problem, settings),
-        "qmdp": toy_planner("qmdp", problem, settings),
+        "mcts": toy_planner("mcts", problem.model, settings),
+        "qmdp": toy_planner("qmdp", problem.model, settings),
         "mpc": MPCPlanner(problem, MPCSettings(horizon=6)),
     }
     totals = {
@@ -200,36 +203,58 @@ def test_information_gathering_beats_certainty_equivalence():
 
 def test_mixed_actions_mix_in_proportion():
     problem = UnknownGainSign()
-    mpc = MPCActions(problem, L1MPC(MPCSettings(horizon=4)))
-    uniform = UniformActions(problem.u_low, problem.u_high)
-    mixed = MixedActions(uniform, mpc, 0.2)
+    mpc = mpc_actions(1, 1, 4)
+    mixed = mixed_actions(uniform_actions(), mpc, 0.2)
     rng = np.random.default_rng(0)
-    belief = GaussianBelief(np.array([2.0, 1.0]), np.diag([1e-4, 1e-4]))
-    draws = np.array([mixed(belief, rng)[0] for _ in range(500)])
-    assert mpc.calls == pytest.approx(100, abs=30)
+    mean, cov = np.array([2.0, 1.0]), np.diag([1e-4, 1e-4])
+    draws = np.array([call(mixed, problem.model, mean, cov, rng)[0] for _ in range(500)])
+    calls, failures = mpc.params[-1]
+    assert calls == pytest.approx(100, abs=30) and failures == 0
     assert np.all((draws >= -1) & (draws <= 1))
     # MPC on a sample with gain ~1 from x = 2 pushes at the bound: u = -1.
-    assert np.sum(np.isclose(draws, -1.0, atol=1e-3)) >= mpc.calls
+    assert np.sum(draws == -1.0) >= calls
     with pytest.raises(ValueError):
-        MixedActions(uniform, mpc, 1.5)
+        mixed_actions(uniform_actions(), mpc, 1.5)
+
+
+def test_mpc_proposal_is_the_exact_mpc_action_at_a_belief_sample():
+    problem = UnknownGainSign()
+    mean, cov = np.array([2.0, 0.5]), np.diag([0.01, 0.04])
+    u = call(mpc_actions(1, 1, 6), problem.model, mean, cov, np.random.default_rng(4))
+    sample = mean + np.linalg.cholesky(cov) @ np.random.default_rng(4).standard_normal(2)
+    expected = MPCPlanner(problem, MPCSettings(horizon=6)).act(GaussianBelief(sample, cov), None)[0]
+    np.testing.assert_allclose(u, expected, atol=1e-3)
 
 
 def test_uniform_actions_draw_each_input_independently():
-    gen = UniformActions(np.array([-5.0, -5.0, -5.0]), np.array([5.0, 5.0, 5.0]))
-    draws = np.array([gen(START, np.random.default_rng(s)) for s in range(400)])
+    model = drift_to_zero()._replace(u_low=np.full(3, -5.0), u_high=np.full(3, 5.0))
+    plugin = uniform_actions()
+    rng = np.random.default_rng(0)
+    draws = np.array([call(plugin, model, START.mean, START.cov, rng) for _ in range(400)])
     assert np.all(np.abs(draws) <= 5)
     assert np.abs(np.corrcoef(draws.T) - np.eye(3)).max() < 0.2  # not one number for all three
     assert draws.std(axis=0) == pytest.approx(np.full(3, 10 / math.sqrt(12)), rel=0.15)
 
 
 def test_leaf_values():
-    problem = DriftToZero(sigma=0.0)
-    assert ImmediateRewardValue(problem, 0.9)(START, 5, None) == pytest.approx(-30.0)
-    toward_zero = FiniteActions([-1])
-    rollout = RolloutValue(problem, toward_zero, 0.5)
+    model = drift_to_zero(sigma=0.0)
+    rng = np.random.default_rng(0)
+    value = immediate_reward_value(model, 0.9)
+    assert call(value, model, START.mean, START.cov, 5, rng) == pytest.approx(-30.0)
+    rollout = rollout_value_estimate(model, finite_actions([-1]), 0.5)
     # Rewards -3, -2, -1 along the rollout, then the tail at x = 0 is worth 0.
-    assert rollout(START, 3, np.random.default_rng(0)) == pytest.approx(-3 - 0.5 * 2 - 0.25 * 1)
-    assert rollout(START, 0, np.random.default_rng(0)) == pytest.approx(-6.0)
+    expected = -3 - 0.5 * 2 - 0.25 * 1
+    assert call(rollout, model, START.mean, START.cov, 3, rng) == pytest.approx(expected)
+    assert call(rollout, model, START.mean, START.cov, 0, rng) == pytest.approx(-6.0)
+
+
+def test_kernels_must_be_compiled():
+    model = drift_to_zero()
+    with pytest.raises(TypeError, match="numba-compiled"):
+        TreeSearch(model._replace(reward=lambda d, m, u: 0.0), uniform_actions(),
+                   immediate_reward_value(model, 0.9))  # fmt: skip
+    with pytest.raises(TypeError, match="next_action"):
+        TreeSearch(model, Plugin(lambda *a: None, ()), immediate_reward_value(model, 0.9))
 
 
 @pytest.mark.parametrize(

@@ -1,10 +1,11 @@
-"""Small belief MDPs with known answers, for testing the planners away from the box.
+"""Small belief MDPs with known answers, for testing the planners away from the box, as
+compiled tree models (``planners.base.TreeModel``).
 
-``DriftToZero``: a 1-D state observed exactly up to noise; the belief mean moves by the
-input plus a random innovation; the reward is ``-|x|``. From ``x = 3`` with inputs in
-``{-1, 0, 1}`` the best first action is ``-1``.
+``drift_to_zero``: a 1-D state; the belief mean moves by the input plus a random
+innovation; the reward is ``-|x|``. From ``x = 3`` with inputs in ``{-1, 0, 1}`` the best
+first action is ``-1``.
 
-``UnknownGainSign``: ``x' = x + theta u + w``, ``z = x' + v``, with the gain ``theta``
+``unknown_gain_sign``: ``x' = x + theta u + w``, ``z = x' + v``, with the gain ``theta``
 unknown (prior ``N(0, 1)``, truly +1 or -1). The hyperstate ``(x, theta)`` has an exact
 Kalman filter (the step is linear in it once ``u`` is known). Certainty-equivalent MPC
 plans with ``theta_hat = 0``, so it sees no effect of any input and never moves (or
@@ -14,100 +15,129 @@ learns); a planner over beliefs sees that pushing once reveals the sign.
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
-from planners.base import GaussianBelief, LinearL1Model
+from planners.base import GaussianBelief, LinearL1Model, TreeModel
+from planners.tree_search import Plugin
 
-
-class DriftToZero:
-    """A 1-D belief MDP: ``mean' = mean + u + sigma eps``, covariance fixed, reward ``-|x|``."""
-
-    u_low = np.array([-1.0])
-    u_high = np.array([1.0])
-
-    def __init__(self, sigma: float = 0.1) -> None:
-        self.sigma = sigma
-
-    def generate(self, belief, u, rng):
-        mean = belief.mean + u + self.sigma * rng.standard_normal(1)
-        return GaussianBelief(mean, belief.cov), self.reward(belief, u)
-
-    def propagate_mean(self, belief, u):
-        return GaussianBelief(belief.mean + u, belief.cov)
-
-    def reward(self, belief, u):
-        return -abs(float(belief.mean[0]))
-
-    def is_terminal(self, belief):
-        return False
+UNIT_BOX = (np.array([-1.0]), np.array([1.0]))
 
 
-class FiniteActions:
-    """Proposes one of a fixed set of actions uniformly (repeats are skipped by the tree)."""
+# -- drift to zero ---------------------------------------------------------------------
 
-    def __init__(self, actions) -> None:
-        self.actions = [np.array([a], dtype=float) for a in actions]
 
-    def __call__(self, belief, rng):
-        return self.actions[int(rng.integers(len(self.actions)))]
+@njit(cache=True)
+def _drift_generate(data, mean, cov, u, rng):
+    return mean + u + data[0] * rng.standard_normal(1), cov.copy(), -abs(mean[0])
+
+
+@njit(cache=True)
+def _drift_propagate(data, mean, cov, u):
+    return mean + u, -abs(mean[0])
+
+
+@njit(cache=True)
+def _never_terminal(data, mean, cov):
+    return False
+
+
+@njit(cache=True)
+def _always_terminal(data, mean, cov):
+    return True
+
+
+@njit(cache=True)
+def _drift_reward(data, mean, u):
+    return -abs(mean[0])
+
+
+@njit(cache=True)
+def _drift_linearise(data, x):
+    return np.eye(1), np.eye(1), x.copy(), np.ones(1), np.zeros(1), np.ones(1)
+
+
+def drift_to_zero(sigma: float = 0.1, terminal: bool = False) -> TreeModel:
+    """The drift-to-zero toy with innovation ``sigma`` (every belief terminal if asked)."""
+    is_terminal = _always_terminal if terminal else _never_terminal
+    return TreeModel((float(sigma),), _drift_generate, _drift_propagate, is_terminal,
+                     _drift_reward, _drift_linearise, *UNIT_BOX)  # fmt: skip
+
+
+@njit
+def finite_action(params, model, mean, cov, rng):
+    return params[0][int(rng.random() * params[0].shape[0])].copy()
+
+
+def finite_actions(actions) -> Plugin:
+    """Proposes one of a fixed set of 1-D actions uniformly (repeats are skipped)."""
+    return Plugin(finite_action, (np.array(actions, dtype=float).reshape(-1, 1),))
+
+
+# -- unknown gain sign -------------------------------------------------------------------
+
+
+@njit(cache=True)
+def gain_update(data, mean, cov, u, z):
+    """Kalman predict with ``F = [[1, u], [0, 1]]`` and update with ``H = [1, 0]``."""
+    process_var, meas_var = data[0], data[1]
+    f = np.array([[1.0, u[0]], [0.0, 1.0]])
+    m = f @ mean
+    p = f @ cov @ f.T
+    p[0, 0] += process_var
+    s = p[0, 0] + meas_var
+    gain = p[:, 0] / s
+    m = m + gain * (z - m[0])
+    p = p - np.outer(gain, p[0])
+    return m, 0.5 * (p + p.T)
+
+
+@njit(cache=True)
+def gain_observe(data, x, theta, u, rng):
+    """One true step from ``(x, theta)``: the next state and its noisy observation."""
+    nxt = x + theta * u[0] + np.sqrt(data[0]) * rng.standard_normal()
+    return nxt, nxt + np.sqrt(data[1]) * rng.standard_normal()
+
+
+@njit(cache=True)
+def _gain_reward(data, mean, u):
+    return -abs(mean[0]) - data[2] * abs(u[0])
+
+
+@njit(cache=True)
+def _gain_generate(data, mean, cov, u, rng):
+    x, theta = mean + np.linalg.cholesky(cov) @ rng.standard_normal(2)
+    _, z = gain_observe(data, x, theta, u, rng)
+    m, p = gain_update(data, mean, cov, u, z)
+    return m, p, _gain_reward(data, mean, u)
+
+
+@njit(cache=True)
+def _gain_propagate(data, mean, cov, u):
+    return np.array([mean[0] + mean[1] * u[0], mean[1]]), _gain_reward(data, mean, u)
+
+
+@njit(cache=True)
+def _gain_linearise(data, x):
+    return (np.eye(1), np.array([[x[1]]]), x[:1].copy(), np.ones(1), np.array([data[2]]),
+            np.ones(1))  # fmt: skip
 
 
 class UnknownGainSign:
-    """The unknown-gain-sign system as a belief MDP (exact Kalman filter on ``(x, theta)``)
-    and a linearisable problem for certainty-equivalent MPC."""
-
-    u_low = np.array([-1.0])
-    u_high = np.array([1.0])
+    """The unknown-gain-sign system: its tree model, its exact filter, and a linearisable
+    problem for certainty-equivalent MPC."""
 
     def __init__(
         self, process_var: float = 0.01, meas_var: float = 0.01, input_weight: float = 0.1
     ) -> None:
-        self.q = np.diag([process_var, 0.0])
-        self.r = meas_var
-        self.input_weight = input_weight
+        self.data = (process_var, meas_var, input_weight)
+        self.model = TreeModel(self.data, _gain_generate, _gain_propagate, _never_terminal,
+                               _gain_reward, _gain_linearise, *UNIT_BOX)  # fmt: skip
 
     def prior(self, x0: float) -> GaussianBelief:
         return GaussianBelief(np.array([x0, 0.0]), np.diag([1e-4, 1.0]))
 
-    def update(self, belief: GaussianBelief, u: np.ndarray, z: float) -> GaussianBelief:
-        """Kalman predict with ``F = [[1, u], [0, 1]]`` and update with ``H = [1, 0]``."""
-        f = np.array([[1.0, float(u[0])], [0.0, 1.0]])
-        mean = f @ belief.mean
-        cov = f @ belief.cov @ f.T + self.q
-        s = cov[0, 0] + self.r
-        gain = cov[:, 0] / s
-        mean = mean + gain * (z - mean[0])
-        cov = cov - np.outer(gain, cov[0])
-        return GaussianBelief(mean, 0.5 * (cov + cov.T))
-
-    def observe(self, x: float, theta: float, u: np.ndarray, rng) -> tuple[float, float]:
-        """One true step from ``(x, theta)``: the next state and its noisy observation."""
-        nxt = x + theta * float(u[0]) + np.sqrt(self.q[0, 0]) * rng.standard_normal()
-        return nxt, nxt + np.sqrt(self.r) * rng.standard_normal()
-
-    def generate(self, belief, u, rng):
-        x, theta = belief.mean + np.linalg.cholesky(belief.cov) @ rng.standard_normal(2)
-        _, z = self.observe(x, theta, u, rng)
-        return self.update(belief, u, z), self.reward(belief, u)
-
-    def propagate_mean(self, belief, u):
-        x, theta = belief.mean
-        return GaussianBelief(np.array([x + theta * float(u[0]), theta]), belief.cov)
-
-    def reward(self, belief, u):
-        return -abs(float(belief.mean[0])) - self.input_weight * abs(float(u[0]))
-
-    def is_terminal(self, belief):
-        return False
-
     def linear_model(self, estimate) -> LinearL1Model:
-        return LinearL1Model(
-            a=np.eye(1),
-            b=np.array([[float(estimate[1])]]),
-            x0=np.array([float(estimate[0])]),
-            state_weights=np.ones(1),
-            input_weights=np.array([self.input_weight]),
-            u_max=self.u_high.copy(),
-        )
+        return LinearL1Model(*_gain_linearise(self.data, np.asarray(estimate, dtype=float)))
 
 
 def gain_sign_episode(problem: UnknownGainSign, planner, seed: int, steps: int = 10) -> float:
@@ -122,7 +152,7 @@ def gain_sign_episode(problem: UnknownGainSign, planner, seed: int, steps: int =
     total = 0.0
     for _ in range(steps):
         u, _ = planner.act(belief, planner_rng)
-        total += -abs(x) - problem.input_weight * abs(float(u[0]))
-        x, z = problem.observe(x, theta, u, world)
-        belief = problem.update(belief, u, z)
+        total += _gain_reward(problem.data, np.array([x]), u)
+        x, z = gain_observe(problem.data, x, theta, u, world)
+        belief = GaussianBelief(*gain_update(problem.data, belief.mean, belief.cov, u, z))
     return total

@@ -1,8 +1,10 @@
-"""The three MPC policies over N seeds of one scenario: mean total reward +- standard error,
-UKF divergence (the paper's criterion, on the hyperstate and on the parameters alone),
-solver fallbacks and the median over episodes of the mean absolute parameter error.
+"""Planners over N seeds of one scenario: mean total reward +- standard error, UKF
+divergence (the paper's criterion, on the hyperstate and on the parameters alone), planner
+fallbacks, the median over episodes of the mean absolute parameter error, and the median
+decision time.
 
-    .venv/bin/python scripts/mpc_baselines.py [--seeds 20] [--process-noise 0.01]
+    .venv/bin/python scripts/compare_planners.py [--seeds 20] [--process-noise 0.01]
+        [--policies mcts qmdp mpc-oracle mpc mpc-cautious]
 """
 
 from __future__ import annotations
@@ -15,7 +17,7 @@ from dualctrl_sim.episode import run_episode
 from dualctrl_sim.policies import build_policy
 from dualctrl_sim.scenario import Scenario
 
-POLICIES = ("mpc-oracle", "mpc", "mpc-cautious")
+POLICIES = ("mcts", "qmdp", "mpc-oracle", "mpc", "mpc-cautious")
 
 
 def main() -> None:
@@ -23,12 +25,13 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, default=20)
     parser.add_argument("--process-noise", type=float, default=0.01)
     parser.add_argument("--param-lower-bound", type=float, default=0.0625)
+    parser.add_argument("--policies", nargs="+", default=list(POLICIES))
     args = parser.parse_args()
     print(f"process noise {args.process_noise}, lower bound {args.param_lower_bound}, "
           f"seeds 0..{args.seeds - 1}, 50 steps, linear truth")  # fmt: skip
     print(f"{'policy':<14}{'total reward':>22}{'UKF diverged':>14}{'(params)':>10}"
-          f"{'fallbacks':>11}{'|param err| median':>20}")  # fmt: skip
-    for name in POLICIES:
+          f"{'fallbacks':>11}{'|param err| median':>20}{'decision ms':>13}")  # fmt: skip
+    for name in args.policies:
         rows = []
         for seed in range(args.seeds):
             s = Scenario(seed=seed, process_noise=args.process_noise,
@@ -40,8 +43,10 @@ def main() -> None:
         param_diverged = sum(r["ukf_param_diverged"] for r in rows)
         fallbacks = sum(r["planner_fallbacks"] for r in rows)
         err = np.median([r["param_abs_error_mean"] for r in rows])
+        decision = np.median([r["decision_time_ms_median"] for r in rows])
         print(f"{name:<14}{total.mean():>12.1f} +- {sem:>6.1f}{diverged:>9}/{len(rows):<4}"
-              f"{param_diverged:>6}/{len(rows):<4}{fallbacks:>10}{err:>20.3f}")  # fmt: skip
+              f"{param_diverged:>6}/{len(rows):<4}{fallbacks:>10}{err:>20.3f}"
+              f"{decision:>13.1f}", flush=True)  # fmt: skip
 
 
 if __name__ == "__main__":
