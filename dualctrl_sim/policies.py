@@ -10,7 +10,7 @@ from dataclasses import dataclass
 from dualctrl_sim.model import N_INPUT, N_STATE
 from dualctrl_sim.problem import BoxPushProblem
 from dualctrl_sim.scenario import ConfigError, Scenario
-from planners.actions import mixed_actions, mpc_actions, uniform_actions
+from planners.actions import diagonal_actions, mixed_actions, mpc_actions, uniform_actions
 from planners.base import Planner
 from planners.leaf_values import immediate_reward_value, rollout_value_estimate
 from planners.mcts import MCTSPlanner
@@ -35,17 +35,18 @@ def _mpc(problem: BoxPushProblem) -> MPCPlanner:
 
 
 def _tree(problem: BoxPushProblem, planner_class: type[MCTSPlanner] | type[QMDPPlanner]):
-    """A tree planner as in the paper: new actions uniform from the input box, or with
-    probability ``tree_mpc_probability`` MPC's at a hyperstate sampled from the node's
-    belief; leaves valued by the scenario's ``tree_leaf_value``."""
+    """A tree planner as in the paper: new actions random in the input box (as
+    ``tree_random_actions`` says), or with probability ``tree_mpc_probability`` MPC's at a
+    hyperstate sampled from the node's belief; leaves valued by ``tree_leaf_value`` (a
+    rollout follows the random proposal)."""
     scenario = problem.scenario
     settings = scenario.search_settings()
     model = problem.tree_model()
-    uniform = uniform_actions()
+    random = diagonal_actions() if scenario.tree_random_actions == "diagonal" else uniform_actions()
     mpc = mpc_actions(N_STATE, N_INPUT, scenario.mpc_horizon)
-    actions = mixed_actions(uniform, mpc, scenario.tree_mpc_probability)
+    actions = mixed_actions(random, mpc, scenario.tree_mpc_probability)
     if scenario.tree_leaf_value == "rollout":
-        value = rollout_value_estimate(model, uniform, settings.discount)
+        value = rollout_value_estimate(model, random, settings.discount)
     else:
         value = immediate_reward_value(model, settings.discount)
     return planner_class(model, actions, value, settings)

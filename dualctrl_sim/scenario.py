@@ -30,6 +30,7 @@ from planners.tree_search import (
 
 TRUTHS = ("linear",)
 LEAF_VALUES = ("immediate", "rollout")
+RANDOM_ACTIONS = ("independent", "diagonal")
 
 
 class ConfigError(ValueError):
@@ -84,6 +85,9 @@ class Scenario:
     tree_time_budget_ms: float = math.inf  # wall-clock cap per decision (inf: none)
     tree_mpc_probability: float = 0.2  # share of new actions proposed by MPC (else uniform)
     tree_leaf_value: str = "immediate"  # immediate: R(b, 0) / (1 - discount); rollout
+    # Random proposals: each input uniform (the paper), or one number for all inputs
+    # (the authors' code: points on the input box's diagonal).
+    tree_random_actions: str = "independent"
 
     def search_settings(self) -> SearchSettings:
         """The tree-search settings of this scenario."""
@@ -303,6 +307,11 @@ def _validate(s: Scenario) -> None:
         raise ConfigError(f"tree_{exc}") from None  # its fields are the tree_* settings
     if not 0 <= s.tree_mpc_probability <= 1:
         raise ConfigError(f"tree_mpc_probability: must be in [0, 1], got {s.tree_mpc_probability}")
+    if s.tree_random_actions not in RANDOM_ACTIONS:
+        raise ConfigError(
+            f"tree_random_actions: expected one of {list(RANDOM_ACTIONS)}, "
+            f"got {s.tree_random_actions!r}"
+        )
     if s.tree_leaf_value not in LEAF_VALUES:
         raise ConfigError(
             f"tree_leaf_value: expected one of {list(LEAF_VALUES)}, got {s.tree_leaf_value!r}"

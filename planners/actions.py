@@ -29,6 +29,19 @@ def uniform_actions() -> Plugin:
     return Plugin(uniform_action, ())
 
 
+@njit
+def diagonal_action(params, model, mean, cov, rng):
+    """One uniform number for all inputs: a point on the input box's main diagonal."""
+    low, high = model.u_low, model.u_high
+    return low + (high - low) * rng.random()
+
+
+def diagonal_actions() -> Plugin:
+    """The random proposal of the authors' code, which drew one number for all three
+    inputs (``fRange*(2*rand()-1)*ones(nu)``): kept to reproduce it, not as a default."""
+    return Plugin(diagonal_action, ())
+
+
 @njit(cache=True)
 def sample_belief(mean, cov, rng):
     """A draw from ``N(mean, cov)``; a covariance that is not numerically positive definite

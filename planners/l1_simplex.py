@@ -72,7 +72,7 @@ import numpy as np
 from numba import njit
 
 from planners.base import LinearL1Model
-from planners.mpc import MPCSettings, MPCSolution, _check_model, rollout
+from planners.mpc import MPCSettings, MPCSolution, _check_model, zero_input_solution
 
 # Kernel status codes, and what MPCSolution.status says for them.
 OPTIMAL = 0
@@ -811,16 +811,4 @@ class SimplexL1MPC:
     ) -> MPCSolution:
         """The answer to a failed solve, as ``L1MPC`` gives it: the zero input."""
         self.fallbacks += 1
-        inputs = np.zeros((self.settings.horizon, model.b.shape[1]))
-        with np.errstate(all="ignore"):  # a non-finite model rolls out to NaN, as documented
-            states, cost = rollout(model, inputs)
-        return MPCSolution(
-            u0=inputs[0].copy(),
-            inputs=inputs,
-            states=states,
-            objective=cost,
-            status=status,
-            solved=False,
-            solve_time_s=time.perf_counter() - start,
-            iterations=iterations,
-        )
+        return zero_input_solution(model, self.settings.horizon, status, iterations, start)

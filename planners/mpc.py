@@ -251,6 +251,26 @@ def rollout(model: LinearL1Model, inputs: np.ndarray) -> tuple[np.ndarray, float
     return states, float(cost.sum())
 
 
+def zero_input_solution(
+    model: LinearL1Model, horizon: int, status: str, iterations: int, start: float
+) -> MPCSolution:
+    """The answer to a failed solve: the zero input, its rollout and that rollout's cost
+    (NaN for a model with non-finite entries); ``start`` is the solve's start time."""
+    inputs = np.zeros((horizon, model.b.shape[1]))
+    with np.errstate(all="ignore"):  # a non-finite model rolls out to NaN, as documented
+        states, cost = rollout(model, inputs)
+    return MPCSolution(
+        u0=inputs[0].copy(),
+        inputs=inputs,
+        states=states,
+        objective=cost,
+        status=status,
+        solved=False,
+        solve_time_s=time.perf_counter() - start,
+        iterations=iterations,
+    )
+
+
 class L1MPC:
     """The L1 MPC LP of a sequence of linear models, solved by one reused OSQP problem.
 
@@ -400,18 +420,7 @@ class L1MPC:
     ) -> MPCSolution:
         """The documented answer to a failed solve: the zero input."""
         self.fallbacks += 1
-        inputs = np.zeros((self.settings.horizon, model.b.shape[1]))
-        states, cost = rollout(model, inputs)
-        return MPCSolution(
-            u0=inputs[0].copy(),
-            inputs=inputs,
-            states=states,
-            objective=cost,
-            status=status,
-            solved=False,
-            solve_time_s=time.perf_counter() - start,
-            iterations=iterations,
-        )
+        return zero_input_solution(model, self.settings.horizon, status, iterations, start)
 
 
 class MPCPlanner:

@@ -174,14 +174,21 @@ def _add_belief(tree, mean, cov, parent, depth, reward):
     tree.b_next[i] = -1
     if depth > tree.count[2]:
         tree.count[2] = depth
-    if parent >= 0:  # append to the parent action's children
-        if tree.a_tail[parent] < 0:
-            tree.a_head[parent] = i
-        else:
-            tree.b_next[tree.a_tail[parent]] = i
-        tree.a_tail[parent] = i
-        tree.a_kids[parent] += 1
+    if parent >= 0:
+        _append(tree.a_head, tree.a_tail, tree.a_kids, tree.b_next, parent, i)
     return i
+
+
+@njit(cache=True)
+def _append(head, tail, kids, next_sibling, owner, item):
+    """Append ``item`` to the child list of ``owner`` (kept as head, tail and count, with
+    the items linked through ``next_sibling``)."""
+    if tail[owner] < 0:
+        head[owner] = item
+    else:
+        next_sibling[tail[owner]] = item
+    tail[owner] = item
+    kids[owner] += 1
 
 
 @njit(cache=True)
@@ -206,12 +213,7 @@ def _add_action(tree, node, u):
     tree.a_head[j] = tree.a_tail[j] = -1
     tree.a_kids[j] = 0
     tree.a_next[j] = -1
-    if tree.b_tail[node] < 0:
-        tree.b_head[node] = j
-    else:
-        tree.a_next[tree.b_tail[node]] = j
-    tree.b_tail[node] = j
-    tree.b_kids[node] += 1
+    _append(tree.b_head, tree.b_tail, tree.b_kids, tree.a_next, node, j)
 
 
 @njit(cache=True)

@@ -4,12 +4,16 @@ fallbacks, the median over episodes of the mean absolute parameter error, and th
 decision time.
 
     .venv/bin/python scripts/compare_planners.py [--seeds 20] [--process-noise 0.01]
-        [--policies mcts qmdp mpc-oracle mpc mpc-cautious]
+        [--policies mcts qmdp mpc-oracle mpc mpc-cautious] [--set tree_discount=0.95 ...]
+
+``--set KEY=VALUE`` sets any scenario field (VALUE in TOML syntax); also reported: the
+median total reward, as a few runaway episodes dominate the mean.
 """
 
 from __future__ import annotations
 
 import argparse
+import tomllib
 
 import numpy as np
 
@@ -26,16 +30,21 @@ def main() -> None:
     parser.add_argument("--process-noise", type=float, default=0.01)
     parser.add_argument("--param-lower-bound", type=float, default=0.0625)
     parser.add_argument("--policies", nargs="+", default=list(POLICIES))
+    parser.add_argument("--set", nargs="+", default=[], metavar="KEY=VALUE")
     args = parser.parse_args()
+    overrides = {}
+    for item in args.set:
+        key, _, value = item.partition("=")
+        overrides[key] = tomllib.loads(f"v = {value}")["v"]
     print(f"process noise {args.process_noise}, lower bound {args.param_lower_bound}, "
-          f"seeds 0..{args.seeds - 1}, 50 steps, linear truth")  # fmt: skip
-    print(f"{'policy':<14}{'total reward':>22}{'UKF diverged':>14}{'(params)':>10}"
+          f"seeds 0..{args.seeds - 1}, 50 steps, linear truth {overrides or ''}")  # fmt: skip
+    print(f"{'policy':<14}{'total reward':>22}{'median':>9}{'UKF diverged':>14}{'(params)':>10}"
           f"{'fallbacks':>11}{'|param err| median':>20}{'decision ms':>13}")  # fmt: skip
     for name in args.policies:
         rows = []
         for seed in range(args.seeds):
             s = Scenario(seed=seed, process_noise=args.process_noise,
-                         param_lower_bound=args.param_lower_bound)  # fmt: skip
+                         param_lower_bound=args.param_lower_bound).replace(**overrides)  # fmt: skip
             rows.append(run_episode(s, build_policy(name, s)).summary())
         total = np.array([r["total_reward"] for r in rows])
         sem = total.std(ddof=1) / np.sqrt(total.size)
@@ -44,7 +53,8 @@ def main() -> None:
         fallbacks = sum(r["planner_fallbacks"] for r in rows)
         err = np.median([r["param_abs_error_mean"] for r in rows])
         decision = np.median([r["decision_time_ms_median"] for r in rows])
-        print(f"{name:<14}{total.mean():>12.1f} +- {sem:>6.1f}{diverged:>9}/{len(rows):<4}"
+        print(f"{name:<14}{total.mean():>12.1f} +- {sem:>6.1f}{np.median(total):>9.0f}"
+              f"{diverged:>9}/{len(rows):<4}"
               f"{param_diverged:>6}/{len(rows):<4}{fallbacks:>10}{err:>20.3f}"
               f"{decision:>13.1f}", flush=True)  # fmt: skip
 

@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from scipy.optimize import linprog
+from test_mpc import double_integrator
 
 import planners.l1_simplex as l1_simplex
 from dualctrl_sim.problem import BoxPushProblem
@@ -99,18 +100,6 @@ def test_matches_highs_on_random_pushes():
     assert explosive >= 50 and zero_weights >= 30 and unbounded >= 20
     assert mpc.fallbacks == 0
     assert mpc.rebuilds == 0
-
-
-def double_integrator(x0: np.ndarray, u_max: float = 1.0) -> LinearL1Model:
-    """p' = p + v, v' = v + u, |u| <= u_max; weights 1 on p, 0.1 on v, 0.01 on u."""
-    return LinearL1Model(
-        a=np.array([[1.0, 1.0], [0.0, 1.0]]),
-        b=np.array([[0.0], [1.0]]),
-        x0=x0,
-        state_weights=np.array([1.0, 0.1]),
-        input_weights=np.array([0.01]),
-        u_max=np.array([u_max]),
-    )
 
 
 def test_degenerate_instances():

@@ -77,15 +77,15 @@ def test_osqp_matches_highs_on_random_pushes():
     assert mpc.rebuilds == 0
 
 
-def double_integrator(x0: np.ndarray) -> LinearL1Model:
-    """p' = p + v, v' = v + u, |u| <= 1; weights 1 on p, 0.1 on v, 0.01 on u."""
+def double_integrator(x0: np.ndarray, u_max: float = 1.0) -> LinearL1Model:
+    """p' = p + v, v' = v + u, |u| <= u_max; weights 1 on p, 0.1 on v, 0.01 on u."""
     return LinearL1Model(
         a=np.array([[1.0, 1.0], [0.0, 1.0]]),
         b=np.array([[0.0], [1.0]]),
         x0=x0,
         state_weights=np.array([1.0, 0.1]),
         input_weights=np.array([0.01]),
-        u_max=np.array([1.0]),
+        u_max=np.array([u_max]),
     )
 
 

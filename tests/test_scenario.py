@@ -1,9 +1,14 @@
 """Scenario validation and initial conditions."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
 from dualctrl_sim.scenario import ConfigError, Scenario, build_scenario, load_toml
+from planners.tree_search import SearchSettings
+
+CONFIGS = Path(__file__).parent.parent / "configs"
 
 
 def test_defaults_follow_the_paper_and_code():
@@ -11,6 +16,16 @@ def test_defaults_follow_the_paper_and_code():
     assert (s.dt, s.steps, s.u_max, s.mpc_horizon) == (0.1, 50, 5.0, 12)
     assert (s.reward_position, s.reward_velocity, s.reward_input) == (50.0, 0.3, 2.5)
     np.testing.assert_array_equal(np.diag(s.process_cov()), np.full(11, 0.01))
+    tree = s.search_settings()
+    assert tree == SearchSettings()
+    assert (tree.iterations, tree.depth, tree.exploration, tree.discount) == (3000, 12, 27.0, 0.99)
+    assert round(tree.k_action * 3000**tree.alpha_action) == 22
+    assert round(tree.k_state * 3000**tree.alpha_state) == 5
+    assert (s.tree_mpc_probability, s.tree_leaf_value) == (0.2, "immediate")
+
+
+def test_the_paper_config_file_is_the_defaults():
+    assert build_scenario(load_toml(CONFIGS / "paper.toml")) == Scenario()
 
 
 def test_reward_preset_expands_and_clashes():
@@ -31,6 +46,11 @@ def test_reward_preset_expands_and_clashes():
         ({"truth": "reality"}, "truth: expected one of"),
         ({"init_state_mean": [1, 2]}, "init_state_mean: expected a list of 6"),
         ({"reward_preset": "best"}, "reward_preset: expected one of"),
+        ({"tree_depth": 0}, "tree_depth: must be at least 1"),
+        ({"tree_alpha_state": 1.5}, r"tree_alpha_state: must be in \[0, 1\]"),
+        ({"tree_k_action": -1.0}, "tree_k_action: must be a positive number"),
+        ({"tree_mpc_probability": 1.2}, r"tree_mpc_probability: must be in \[0, 1\]"),
+        ({"tree_random_actions": "gaussian"}, "tree_random_actions: expected one of"),
     ],
 )
 def test_bad_values_are_rejected_with_one_clear_message(values, message):

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from toy_problems import UnknownGainSign, drift_to_zero, finite_actions, gain_sign_episode
 
-from planners.actions import mixed_actions, mpc_actions, uniform_actions
+from planners.actions import diagonal_actions, mixed_actions, mpc_actions, uniform_actions
 from planners.base import GaussianBelief, Planner
 from planners.leaf_values import immediate_reward_value, rollout_value_estimate
 from planners.mcts import MCTSPlanner
@@ -234,6 +234,17 @@ def test_uniform_actions_draw_each_input_independently():
     assert np.all(np.abs(draws) <= 5)
     assert np.abs(np.corrcoef(draws.T) - np.eye(3)).max() < 0.2  # not one number for all three
     assert draws.std(axis=0) == pytest.approx(np.full(3, 10 / math.sqrt(12)), rel=0.15)
+
+
+def test_diagonal_actions_reproduce_the_authors_random_proposal():
+    model = drift_to_zero()._replace(u_low=np.full(3, -5.0), u_high=np.full(3, 5.0))
+    rng = np.random.default_rng(0)
+    draws = np.array(
+        [call(diagonal_actions(), model, START.mean, START.cov, rng) for _ in range(200)]
+    )
+    np.testing.assert_array_equal(draws[:, 0], draws[:, 1])
+    np.testing.assert_array_equal(draws[:, 0], draws[:, 2])
+    assert draws.min() < -4 and draws.max() > 4
 
 
 def test_leaf_values():
