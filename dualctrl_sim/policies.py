@@ -49,7 +49,13 @@ def _tree(problem: BoxPushProblem, planner_class: type[MCTSPlanner] | type[QMDPP
         value = rollout_value_estimate(model, random, settings.discount)
     else:
         value = immediate_reward_value(model, settings.discount)
-    return planner_class(model, actions, value, settings)
+    planner = planner_class(model, actions, value, settings)
+    counts = mpc.params[-1]  # [calls, failures] of the MPC proposal
+    planner.counters = {
+        "mpc_proposals": lambda: int(counts[0]),
+        "mpc_proposal_failures": lambda: int(counts[1]),
+    }
+    return planner
 
 
 POLICIES: dict[str, Callable[[BoxPushProblem], PolicySetup]] = {

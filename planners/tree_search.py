@@ -435,16 +435,20 @@ def _arrays(tree: _Tree) -> TreeArrays:
 
 class TreeSearchPlanner:
     """A :class:`planners.base.Planner` that runs a fresh :class:`TreeSearch` at every
-    decision. Set ``export_tree`` to have the next decision's whole tree in its info."""
+    decision. Set ``export_tree`` to have the next decision's whole tree in its info.
+    ``counters`` names running counts of the plug-ins (callables, e.g. the MPC proposal's
+    calls and failures); each decision's info reports how much each grew during it."""
 
     def __init__(self, search: TreeSearch) -> None:
         self.search = search
         self.export_tree = False
+        self.counters: dict[str, Callable[[], int]] = {}
 
     def act(
         self, belief: GaussianBelief, rng: np.random.Generator
     ) -> tuple[np.ndarray, dict[str, Any]]:
         """The root action of highest Q; ``info["tree"]`` holds the search's statistics."""
+        before = {name: count() for name, count in self.counters.items()}
         u, stats = self.search.search(belief, rng, export_tree=self.export_tree)
         info: dict[str, Any] = {
             "tree": stats,
@@ -452,6 +456,7 @@ class TreeSearchPlanner:
             "iterations": stats.iterations,
             "fallback": stats.chosen < 0,  # a terminal root: the zero input
         }
+        info |= {name: count() - before[name] for name, count in self.counters.items()}
         return u, info
 
     def reset(self) -> None:

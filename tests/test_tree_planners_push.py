@@ -43,6 +43,9 @@ def test_tree_statistics_of_a_push_decision_at_the_papers_settings():
                                       stats.root_actions[stats.chosen])  # fmt: skip
     assert first.tree is None and second.tree is not None
     assert len(second.tree.n) == second.belief_nodes + second.action_nodes
+    for info in result.planner_info:  # about one new action in five is MPC's
+        share = info["mpc_proposals"] / info["tree"].action_nodes
+        assert 0.1 < share < 0.3 and info["mpc_proposal_failures"] == 0
 
 
 def test_qmdp_episode_and_same_seed_same_episode():

@@ -1,6 +1,8 @@
 """MCTS-DPW and QMDP tree search on toy belief MDPs with known answers."""
 
+import ast
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -282,3 +284,12 @@ def test_paper_widening_constants():
     assert widening_constant(22, 3000, 1 / 30) == pytest.approx(16.85, abs=0.01)
     assert round(PAPER_K_STATE, 2) == 3.83
     assert widening_counts(PAPER_K_ACTION, 1 / 30, 3000) == 22
+
+
+def test_no_planner_module_imports_the_simulator():
+    """The one rule: planners know nothing of boxes (imports run dualctrl_sim -> planners)."""
+    for path in (Path(__file__).parent.parent / "planners").glob("*.py"):
+        tree = ast.parse(path.read_text())
+        names = [a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names]
+        names += [n.module or "" for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)]
+        assert not any(name.split(".")[0] == "dualctrl_sim" for name in names), path.name
