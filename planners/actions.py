@@ -6,6 +6,11 @@ The paper's proposal (Section "Implementation Details") is epsilon-greedy: with 
 certainty-equivalent MPC action for a hyperstate sampled from the node's belief. Each piece
 is a :class:`~planners.tree_search.Plugin`, and :func:`mixed_actions` combines any two, so
 other proposals (the bounding heuristic) plug in the same way.
+
+The kernels that receive the model are inlined into the compiled search
+(``inline="always"``): numba cannot cache them (they take functions as arguments), and each
+separately compiled layer would optimise again all the code it calls, adding seconds to a
+process's first decision.
 """
 
 from __future__ import annotations
@@ -17,7 +22,7 @@ from planners.l1_simplex import OPTIMAL, model_check, new_workspace, solve_kerne
 from planners.tree_search import Plugin
 
 
-@njit
+@njit(inline="always")
 def uniform_action(params, model, mean, cov, rng):
     """Every input drawn independently and uniformly from the model's input box."""
     low, high = model.u_low, model.u_high
@@ -29,7 +34,7 @@ def uniform_actions() -> Plugin:
     return Plugin(uniform_action, ())
 
 
-@njit
+@njit(inline="always")
 def diagonal_action(params, model, mean, cov, rng):
     """One uniform number for all inputs: a point on the input box's main diagonal."""
     low, high = model.u_low, model.u_high
@@ -43,19 +48,35 @@ def diagonal_actions() -> Plugin:
 
 
 @njit(cache=True)
+def psd_cholesky(cov):
+    """A lower-triangular ``L`` with ``L L^T = cov`` for a positive semi-definite ``cov``:
+    Cholesky's method, where a pivot that is not positive (a direction without variance,
+    or rounding below zero) leaves its column zero instead of failing."""
+    n = cov.shape[0]
+    root = np.zeros((n, n))
+    for j in range(n):
+        pivot = cov[j, j]
+        for k in range(j):
+            pivot -= root[j, k] * root[j, k]
+        if pivot <= 1e-300:
+            continue
+        d = np.sqrt(pivot)
+        root[j, j] = d
+        for i in range(j + 1, n):
+            s = cov[i, j]
+            for k in range(j):
+                s -= root[i, k] * root[j, k]
+            root[i, j] = s / d
+    return root
+
+
+@njit(cache=True)
 def sample_belief(mean, cov, rng):
-    """A draw from ``N(mean, cov)``; a covariance that is not numerically positive definite
-    is sampled through its eigen-decomposition with negative eigenvalues zeroed."""
-    z = rng.standard_normal(mean.size)
-    try:
-        root = np.linalg.cholesky(cov)
-    except Exception:  # numba can only catch exceptions by class Exception
-        w, v = np.linalg.eigh(cov)
-        root = v * np.sqrt(np.maximum(w, 0.0))
-    return mean + root @ z
+    """A draw from ``N(mean, cov)`` (through :func:`psd_cholesky`)."""
+    return mean + psd_cholesky(cov) @ rng.standard_normal(mean.size)
 
 
-@njit
+@njit(inline="always")
 def mpc_action(params, model, mean, cov, rng):
     """MPC's first input, planned exactly (compiled simplex) on the model's linearisation at
     a hyperstate sampled from the belief; the zero input (clipped to the box) when the
@@ -81,7 +102,7 @@ def mpc_actions(states: int, inputs: int, horizon: int) -> Plugin:
     return Plugin(mpc_action, (new_workspace(states, inputs, horizon), np.zeros(2, np.int64)))
 
 
-@njit
+@njit(inline="always")
 def mixed_action(params, model, mean, cov, rng):
     """The alternative proposal with the given probability, otherwise the primary one."""
     probability, primary, primary_params, alternative, alternative_params = params

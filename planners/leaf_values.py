@@ -5,6 +5,11 @@ The authors' default is the reward of the leaf belief under the zero input, as i
 received forever: ``R(b, 0) / (1 - discount)``. A rollout estimator is the usual
 alternative: follow a proposal policy for the remaining depth with the problem's
 generative model, then add that tail value.
+
+The kernels that receive the model are inlined into the compiled search
+(``inline="always"``): numba cannot cache them (they take functions as arguments), and each
+separately compiled layer would optimise again all the code it calls, adding seconds to a
+process's first decision.
 """
 
 from __future__ import annotations
@@ -20,7 +25,7 @@ def _zero_input(model: TreeModel) -> np.ndarray:
     return np.clip(np.zeros_like(model.u_low), model.u_low, model.u_high)
 
 
-@njit
+@njit(inline="always")
 def immediate_value(params, model, mean, cov, remaining, rng):
     """``R(b, 0) / (1 - discount)``."""
     scale, zero = params
@@ -32,7 +37,7 @@ def immediate_reward_value(model: TreeModel, discount: float) -> Plugin:
     return Plugin(immediate_value, (1.0 / (1.0 - discount), _zero_input(model)))
 
 
-@njit
+@njit(inline="always")
 def rollout_value(params, model, mean, cov, remaining, rng):
     """The discounted return of the policy over ``remaining`` steps of the generative
     model, plus the immediate-reward value where the rollout ends (0 at a terminal)."""

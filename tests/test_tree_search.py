@@ -8,7 +8,13 @@ import numpy as np
 import pytest
 from toy_problems import UnknownGainSign, drift_to_zero, finite_actions, gain_sign_episode
 
-from planners.actions import diagonal_actions, mixed_actions, mpc_actions, uniform_actions
+from planners.actions import (
+    diagonal_actions,
+    mixed_actions,
+    mpc_actions,
+    psd_cholesky,
+    uniform_actions,
+)
 from planners.base import GaussianBelief, Planner
 from planners.leaf_values import immediate_reward_value, rollout_value_estimate
 from planners.mcts import MCTSPlanner
@@ -226,6 +232,17 @@ def test_mpc_proposal_is_the_exact_mpc_action_at_a_belief_sample():
     sample = mean + np.linalg.cholesky(cov) @ np.random.default_rng(4).standard_normal(2)
     expected = MPCPlanner(problem, MPCSettings(horizon=6)).act(GaussianBelief(sample, cov), None)[0]
     np.testing.assert_allclose(u, expected, atol=1e-3)
+
+
+def test_belief_samples_use_a_cholesky_factor_that_tolerates_singular_covariances():
+    rng = np.random.default_rng(5)
+    g = rng.standard_normal((11, 11))
+    pd = g @ g.T + 0.1 * np.eye(11)
+    np.testing.assert_allclose(psd_cholesky(pd), np.linalg.cholesky(pd), rtol=1e-10, atol=1e-12)
+    singular = g[:, :4] @ g[:, :4].T  # rank 4
+    root = psd_cholesky(singular)
+    np.testing.assert_allclose(root @ root.T, singular, atol=1e-8)
+    assert np.all(np.isfinite(psd_cholesky(-np.eye(3))))  # not even PSD: zero, not a crash
 
 
 def test_uniform_actions_draw_each_input_independently():
