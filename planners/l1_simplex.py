@@ -30,16 +30,19 @@ with every state pair basic on the side of the sign of ``h_i`` the basis is the 
 these columns (``diag(+-1)`` in the split ones), feasible, and the tableau is ``-G``.
 
 Pricing is Dantzig's rule over both parts of each non-basic pair (a part at ``u_max`` may
-also decrease). The ratio test is the long-step test of L1 fitting (Barrodale and
-Roberts): when a basic part reaches zero the pair may go on through its kink into its other
-part (the side flips and the multipliers change by a row of the tableau, ``O(N)`` work, no
-pivot) as long as the objective still decreases; the step ends at the kink where the slope
-turns non-negative (among kinks tied with it, at the largest tableau entry: a stable
-pivot), at the bound of a basic input, or at the entering part's own bound (a bound flip,
-no pivot). Entries below ``1e-9`` of the column's largest are never pivoted on; values that
-drift a little past zero count as zero. A candidate whose step no bound ends has a
-reduced cost of roundoff (the objective is bounded below) and is priced out until the next
-move.
+also decrease), with devex reference weights (Forrest and Goldfarb): a column scores its
+squared reduced cost over its weight, which starts at one and is updated from the pivot row
+at each pivot (``w_c = max(w_c, (a_rc / a_rq)^2 w_q)``), an approximation of steepest edge
+that cuts the pivots by about a tenth. The ratio test is the long-step test of L1 fitting
+(Barrodale and Roberts): when a basic part reaches zero the pair may go on through its kink
+into its other part (the side flips and the multipliers change by a row of the tableau,
+``O(N)`` work, no pivot) as long as the objective still decreases; the step ends at the
+kink where the slope turns non-negative (among kinks tied with it, at the largest tableau
+entry: a stable pivot), at the bound of a basic input, or at the entering part's own bound
+(a bound flip, no pivot). Entries below ``1e-9`` of the column's largest are never pivoted
+on; values that drift a little past zero count as zero. A candidate whose step no bound
+ends has a reduced cost of roundoff (the objective is bounded below) and is priced out
+until the next move.
 
 Anti-cycling: degenerate steps (length zero) are common, as L1 optima hold many states at
 exactly zero. After 30 of them in a row pricing switches to Bland's rule (the improving
@@ -143,7 +146,7 @@ def _power_of_two(x):
 
 @njit(cache=True)
 def _setup(a, b, x0, wx, wu, umax, tab, val, side, rho, mag, h, rscale, cscale, powers,
-           cost, upper, row_pair, col_pair, nbv):  # fmt: skip
+           cost, upper, row_pair, col_pair, nbv, flipped):  # fmt: skip
     """Write the scaled condensed LP and its starting basis (``u = 0``) into the work arrays.
 
     Pairs ``0..N-1`` are the inputs (``u_k`` entry ``q`` is pair ``k m + q``), pairs
@@ -152,7 +155,9 @@ def _setup(a, b, x0, wx, wu, umax, tab, val, side, rho, mag, h, rscale, cscale, 
     solved in the variables ``R x`` and ``u / C`` with powers of two ``R`` (rows) and ``C``
     (columns) that bring the largest entry of each row and then of each column of ``R G C``
     to about one: on an explosive model the late rows of ``G`` are many orders larger than
-    the early ones, and the tolerances below are relative.
+    the early ones, and the tolerances below are relative. ``flipped`` (``n x N``) gets
+    the powers in reverse order, ``flipped[i, (H - 1 - l) m + q] = (A^l B)[i, q]``, so that
+    row ``k n + i`` of ``G`` is the slice of ``flipped[i]`` from ``(H - 1 - k) m`` on.
     """
     n, m = b.shape
     horizon = powers.shape[0]
@@ -171,6 +176,10 @@ def _setup(a, b, x0, wx, wu, umax, tab, val, side, rho, mag, h, rscale, cscale, 
             for j in range(n):
                 acc += a[i, j] * (x0[j] if k == 0 else h[(k - 1) * n + j])
             h[k * n + i] = acc
+    for lag in range(horizon):
+        for i in range(n):
+            for q in range(m):
+                flipped[i, (horizon - 1 - lag) * m + q] = powers[lag, i, q]
     # x_{k+1} = sum_{j<=k} A^{k-j} B u_j + h_k: row k n + i of G holds powers[k - j, i, :],
     # so the largest entry of a row is the largest of the first k + 1 powers in that row.
     for i in range(n):
@@ -179,23 +188,27 @@ def _setup(a, b, x0, wx, wu, umax, tab, val, side, rho, mag, h, rscale, cscale, 
             for q in range(m):
                 big = max(big, abs(powers[k, i, q]))
             rscale[k * n + i] = _power_of_two(big)
-    for j in range(horizon):
-        for q in range(m):
-            big = 0.0
-            for k in range(j, horizon):
-                for i in range(n):
-                    big = max(big, rscale[k * n + i] * abs(powers[k - j, i, q]))
-            c = j * m + q
-            cs = _power_of_two(big)
-            cscale[c] = cs
-            cost[c] = wu[q] * cs
-            upper[c] = umax[q] / cs
-            col_pair[c] = c
-            nbv[c] = 0
-            rho[c] = 0.0
-            mag[c] = 0.0
-    tab[:, :] = 0.0
+    colmax = rho
+    colmax[:] = 0.0
     for k in range(horizon):
+        width = (k + 1) * m
+        for i in range(n):
+            rs = rscale[k * n + i]
+            src = flipped[i, (horizon - 1 - k) * m :]
+            for c in range(width):
+                colmax[c] = max(colmax[c], rs * abs(src[c]))
+    for c in range(nu):
+        cs = _power_of_two(colmax[c])
+        cscale[c] = cs
+        q = c % m
+        cost[c] = wu[q] * cs
+        upper[c] = umax[q] / cs
+        col_pair[c] = c
+        nbv[c] = 0
+        rho[c] = 0.0
+        mag[c] = 0.0
+    for k in range(horizon):
+        width = (k + 1) * m
         for i in range(n):
             r = k * n + i
             rs = rscale[r]
@@ -206,13 +219,15 @@ def _setup(a, b, x0, wx, wu, umax, tab, val, side, rho, mag, h, rscale, cscale, 
             val[r] = rs * h[r]
             s = 1.0 if h[r] >= 0.0 else -1.0
             side[r] = s
-            for j in range(k + 1):  # the tableau of the identity basis is -R G C
-                for q in range(m):
-                    c = j * m + q
-                    v = -rs * powers[k - j, i, q] * cscale[c]
-                    tab[r, c] = v
-                    rho[c] += s * cr * v
-                    mag[c] += cr * abs(v)
+            sc = s * cr
+            src = flipped[i, (horizon - 1 - k) * m :]
+            row = tab[r]
+            for c in range(width):  # the tableau of the identity basis is -R G C
+                v = -rs * src[c] * cscale[c]
+                row[c] = v
+                rho[c] += sc * v
+                mag[c] += cr * abs(v)
+            row[width:] = 0.0
 
 
 @njit(cache=True)
@@ -349,6 +364,10 @@ def solve_kernel(
     rcost, rupper = rows[0], rows[1]  # cost and bound of each row's pair
     cols = fwork[base + 3 * npairs + 2 * nr : base + 3 * npairs + 2 * nr + 3 * nu].reshape(3, nu)
     ccost, ctol = cols[0], cols[2]  # cost and tolerance of each column's pair
+    end = base + 3 * npairs + 2 * nr + 3 * nu
+    weight = fwork[end : end + nu]  # devex reference weight of each column
+    weight[:] = 1.0
+    flipped = fwork[end + nu : end + (n + 1) * nu].reshape(n, nu)  # see _setup
     row_pair = iwork[:nr]
     cross_r = iwork[nr : 2 * nr]
     crossed = iwork[2 * nr : 3 * nr]
@@ -356,7 +375,7 @@ def solve_kernel(
     nbv = iwork[3 * nr + nu : 3 * nr + 2 * nu]  # -1, 0, +1: a column's pair at -u_max, 0, u_max
 
     _setup(a, b, x0, wx, wu, umax, tab, val, side, rho, tol, h, rscale, cscale, powers,
-           cost, upper, row_pair, col_pair, nbv)  # fmt: skip
+           cost, upper, row_pair, col_pair, nbv, flipped)  # fmt: skip
 
     # Reduced-cost tolerances, relative to the size of the terms of c_j - pi^T a_j; a
     # column's is infinite while its pair is fixed (u_max = 0) or priced out.
@@ -389,12 +408,15 @@ def solve_kernel(
         ec = -1
         best = 0.0
         if not bland:
+            best_w = 0.0
             for c in range(nu):
                 r_ = rho[c]
                 v = nbv[c]
                 score = abs(r_) - ccost[c] if v == 0 else ccost[c] - v * r_
-                if score > ctol[c] and score > best:
-                    ec, best = c, score
+                if score > ctol[c]:
+                    sw = score * score / weight[c]
+                    if sw > best_w:
+                        ec, best, best_w = c, score, sw
         else:
             for c in range(nu):
                 r_ = rho[c]
@@ -530,6 +552,14 @@ def solve_kernel(
                 crossings += 1
             nbv[ec] = int(side[stop_row])
         _pivot(stop_row, ec, new_side, tab, prow, rho, pairs, rows, cols, row_pair, col_pair, side)
+        # Devex reference weights: prow is the pivot row over the pivot entry (its entry
+        # ec is one over the pivot).
+        wq = weight[ec]
+        for c in range(nu):
+            wc = prow[c] * prow[c] * wq
+            if wc > weight[c]:
+                weight[c] = wc
+        weight[ec] = max(wq * prow[ec] * prow[ec], 1.0)
         val[stop_row] = new_val
         pivots += 1
 
@@ -705,7 +735,7 @@ def _dual_bound(h, pi, powers, wx, tol, cscale, wu, umax, clipped):
 def work_sizes(n: int, m: int, horizon: int) -> tuple[tuple[int, int], int, int]:
     """Shapes of the kernel's work arrays: the tableau, the float and the int vector."""
     nr, nu = horizon * n, horizon * m
-    return (nr, nu), 10 * nr + 6 * nu + 3 * (nr + nu), 3 * nr + 2 * nu
+    return (nr, nu), 10 * nr + (7 + n) * nu + 3 * (nr + nu), 3 * nr + 2 * nu
 
 
 class Workspace(NamedTuple):

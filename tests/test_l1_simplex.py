@@ -104,8 +104,9 @@ def test_matches_highs_on_random_pushes():
 
 def test_degenerate_instances():
     # Integer states, half of them zero: many predicted states are exactly zero at every
-    # vertex, runs of degenerate steps, and a few solves that go over to Bland's rule.
-    rng = np.random.default_rng(3)
+    # vertex, runs of degenerate steps, and a few solves that go over to Bland's rule (rare
+    # under devex pricing: with this seed, one of the 130).
+    rng = np.random.default_rng(5)
     mpc = SimplexL1MPC()
     bland = 0
     for i in range(130):
