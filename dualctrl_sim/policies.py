@@ -16,6 +16,7 @@ from planners.leaf_values import immediate_reward_value, rollout_value_estimate
 from planners.mcts import MCTSPlanner
 from planners.mpc import MPCPlanner, MPCSettings
 from planners.qmdp import QMDPPlanner
+from planners.tree_search import TreeSearchPlanner
 
 
 @dataclass(frozen=True)
@@ -34,7 +35,9 @@ def _mpc(problem: BoxPushProblem) -> MPCPlanner:
     return MPCPlanner(problem, MPCSettings(horizon=problem.scenario.mpc_horizon))
 
 
-def _tree(problem: BoxPushProblem, planner_class: type[MCTSPlanner] | type[QMDPPlanner]):
+def _tree(
+    problem: BoxPushProblem, planner_class: type[MCTSPlanner] | type[QMDPPlanner]
+) -> TreeSearchPlanner:
     """A tree planner as in the paper: new actions random in the input box (as
     ``tree_random_actions`` says), or with probability ``tree_mpc_probability`` MPC's at a
     hyperstate sampled from the node's belief; leaves valued by ``tree_leaf_value`` (a
