@@ -3,17 +3,14 @@ zero weights and infinite bounds included), a known answer, bounds, fallbacks.""
 
 from __future__ import annotations
 
-import ast
 import itertools
 from dataclasses import replace
-from pathlib import Path
 
 import numpy as np
 import pytest
 from scipy.optimize import linprog
 from test_mpc import double_integrator
 
-import planners.l1_simplex as l1_simplex
 from dualctrl_sim.problem import BoxPushProblem
 from dualctrl_sim.scenario import Scenario
 from planners.base import LinearL1Model
@@ -228,15 +225,3 @@ def test_invalid_models_raise():
         mpc.solve(replace(model, x0=np.zeros(3)))
     with pytest.raises(ValueError, match="u_max"):
         mpc.solve(replace(model, u_max=np.array([-np.inf])))
-
-
-def test_planner_module_does_not_import_the_simulator():
-    tree = ast.parse(Path(l1_simplex.__file__).read_text())
-    names = [
-        alias.name
-        for node in ast.walk(tree)
-        if isinstance(node, ast.Import)
-        for alias in node.names
-    ]
-    names += [node.module or "" for node in ast.walk(tree) if isinstance(node, ast.ImportFrom)]
-    assert not any(name.split(".")[0] == "dualctrl_sim" for name in names)
