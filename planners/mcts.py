@@ -8,22 +8,10 @@ teaching it the parameters.
 
 from __future__ import annotations
 
-from planners.base import TreeModel
-from planners.tree_search import Plugin, SearchSettings, TreeSearch, TreeSearchPlanner
+from planners.tree_search import TreeSearchPlanner
 
 
 class MCTSPlanner(TreeSearchPlanner):
     """MCTS with double progressive widening over beliefs, proposing actions with
     ``next_action`` and valuing new leaves with ``estimate_value``: the DPW core of
-    :mod:`planners.tree_search` with belief updates at every level."""
-
-    def __init__(
-        self,
-        model: TreeModel,
-        next_action: Plugin,
-        estimate_value: Plugin,
-        settings: SearchSettings | None = None,
-    ) -> None:
-        settings = settings or SearchSettings()
-        search = TreeSearch(model, next_action, estimate_value, settings, settings.depth)
-        super().__init__(search)
+    :mod:`planners.tree_search` with belief updates at every level (the core's default)."""

@@ -9,20 +9,13 @@ therefore values what one observation teaches, but never plans to learn more lat
 
 from __future__ import annotations
 
-from planners.base import TreeModel
-from planners.tree_search import Plugin, SearchSettings, TreeSearch, TreeSearchPlanner
+from planners.tree_search import SearchSettings, TreeSearchPlanner
 
 
 class QMDPPlanner(TreeSearchPlanner):
     """QMDP tree search: the DPW core of :mod:`planners.tree_search` with one level of
     belief updates below the root and deterministic mean steps below that."""
 
-    def __init__(
-        self,
-        model: TreeModel,
-        next_action: Plugin,
-        estimate_value: Plugin,
-        settings: SearchSettings | None = None,
-    ) -> None:
-        search = TreeSearch(model, next_action, estimate_value, settings, belief_levels=1)
-        super().__init__(search)
+    def belief_levels(self, settings: SearchSettings) -> int:
+        """Only the first level below the root."""
+        return 1

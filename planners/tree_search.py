@@ -435,14 +435,28 @@ def _arrays(tree: _Tree) -> TreeArrays:
 
 class TreeSearchPlanner:
     """A :class:`planners.base.Planner` that runs a fresh :class:`TreeSearch` at every
-    decision. Set ``export_tree`` to have the next decision's whole tree in its info.
-    ``counters`` names running counts of the plug-ins (callables, e.g. the MPC proposal's
-    calls and failures); each decision's info reports how much each grew during it."""
+    decision, on ``model`` with the given plug-ins and settings. Subclasses say how many
+    levels below the root step by belief updates (:meth:`belief_levels`). Set
+    ``export_tree`` to have the next decision's whole tree in its info. ``counters`` names
+    running counts of the plug-ins (callables, e.g. the MPC proposal's calls and failures);
+    each decision's info reports how much each grew during it."""
 
-    def __init__(self, search: TreeSearch) -> None:
-        self.search = search
+    def __init__(
+        self,
+        model: TreeModel,
+        next_action: Plugin,
+        estimate_value: Plugin,
+        settings: SearchSettings | None = None,
+    ) -> None:
+        settings = settings or SearchSettings()
+        levels = self.belief_levels(settings)
+        self.search = TreeSearch(model, next_action, estimate_value, settings, levels)
         self.export_tree = False
         self.counters: dict[str, Callable[[], int]] = {}
+
+    def belief_levels(self, settings: SearchSettings) -> int:
+        """Levels below the root whose transitions are belief updates (all, by default)."""
+        return settings.depth
 
     def act(
         self, belief: GaussianBelief, rng: np.random.Generator
