@@ -38,9 +38,10 @@ def _ukf_case(scenario: Scenario, rng: np.random.Generator):
 
 
 def run_benchmarks(scenario: Scenario | None = None, quick: bool = False) -> dict[str, float]:
-    """Run every micro-benchmark; a flat dict of medians (microseconds), ratios and the
-    median OSQP iteration count. The MPC solves models at 64 perturbed estimates in turn,
-    each warm-started from the previous one's solution."""
+    """Run every benchmark; a flat dict of medians (``_us``: microseconds, ``_ms``:
+    milliseconds), ratios, iteration and node counts and the MCTS search's peak memory
+    (``_mb``), named by what they measure. The MPC solves models at 64 perturbed estimates
+    in turn, OSQP warm-started from the previous one's solution."""
     from dualctrl_sim.problem import BoxPushProblem
     from planners.l1_simplex import SimplexL1MPC
     from planners.mpc import L1MPC, MPCSettings

@@ -19,7 +19,7 @@ import numpy as np
 from numba import njit
 
 from planners.l1_simplex import OPTIMAL, model_check, new_workspace, solve_kernel
-from planners.tree_search import Plugin
+from planners.tree_search import Plugin, zero_input
 
 
 @njit(inline="always")
@@ -92,7 +92,7 @@ def mpc_action(params, model, mean, cov, rng):
         if status == OPTIMAL:
             return work.inputs[0].copy()
     counts[1] += 1
-    return np.minimum(np.maximum(np.zeros(model.u_low.size), model.u_low), model.u_high)
+    return zero_input(model.u_low, model.u_high)
 
 
 def mpc_actions(states: int, inputs: int, horizon: int) -> Plugin:

@@ -14,15 +14,10 @@ process's first decision.
 
 from __future__ import annotations
 
-import numpy as np
 from numba import njit
 
 from planners.base import TreeModel
-from planners.tree_search import Plugin
-
-
-def _zero_input(model: TreeModel) -> np.ndarray:
-    return np.clip(np.zeros_like(model.u_low), model.u_low, model.u_high)
+from planners.tree_search import Plugin, zero_input
 
 
 @njit(inline="always")
@@ -34,7 +29,7 @@ def immediate_value(params, model, mean, cov, remaining, rng):
 
 def immediate_reward_value(model: TreeModel, discount: float) -> Plugin:
     """The leaf's reward with the zero input (clipped to the box), received forever."""
-    return Plugin(immediate_value, (1.0 / (1.0 - discount), _zero_input(model)))
+    return Plugin(immediate_value, (1.0 / (1.0 - discount), zero_input(model.u_low, model.u_high)))
 
 
 @njit(inline="always")
@@ -58,6 +53,6 @@ def rollout_value(params, model, mean, cov, remaining, rng):
 def rollout_value_estimate(model: TreeModel, policy: Plugin, discount: float) -> Plugin:
     """Rollouts of ``policy`` (a ``next_action`` plug-in), so a rollout of depth 0 is
     :func:`immediate_reward_value`."""
-    params = (float(discount), 1.0 / (1.0 - discount), _zero_input(model), policy.kernel,
-              policy.params)  # fmt: skip
+    zero = zero_input(model.u_low, model.u_high)
+    params = (float(discount), 1.0 / (1.0 - discount), zero, policy.kernel, policy.params)
     return Plugin(rollout_value, params)

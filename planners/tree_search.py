@@ -160,6 +160,13 @@ def _grown(tree: _Tree, beliefs_needed: int, actions_needed: int) -> _Tree:
 
 
 @njit(cache=True)
+def zero_input(u_low, u_high):
+    """The zero input clipped to the input box: what a planner applies or assumes when it
+    has nothing better (a terminal root, a failed MPC proposal, the leaf value's input)."""
+    return np.minimum(np.maximum(np.zeros(u_low.size), u_low), u_high)
+
+
+@njit(cache=True)
 def _add_belief(tree, mean, cov, parent, depth, reward):
     i = tree.count[0]
     tree.count[0] = i + 1
@@ -384,8 +391,7 @@ class TreeSearch:
             u = tree.a_u[children[chosen]].copy()
         else:
             chosen = -1
-            low, high = self.model.u_low, self.model.u_high
-            u = np.clip(np.zeros_like(low), low, high)
+            u = zero_input(self.model.u_low, self.model.u_high)
         stats = TreeStatistics(
             iterations=iterations,
             belief_nodes=int(tree.count[0]),
