@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from dualctrl_sim.model import clip_parameters_into
+from dualctrl_sim.model import N_STATE, clip_parameters_into
 from dualctrl_sim.scenario import Scenario
 
 
@@ -18,10 +18,11 @@ class HyperstateNoise:
         self._upper = np.asarray(upper, dtype=float)
 
     @classmethod
-    def of_scenario(cls, scenario: Scenario, factor: float = 1.0) -> HyperstateNoise:
-        """The scenario's process noise (parameters drift by the same times the drift
-        factor), optionally scaled."""
-        variances = np.diag(scenario.process_cov(factor))
+    def of_truth(cls, scenario: Scenario) -> HyperstateNoise:
+        """The noise a world applies: the scenario's, with the parameters' drift variance
+        times ``truth_drift_multiplier`` (the filter keeps assuming the scenario's)."""
+        variances = np.diag(scenario.process_cov()).copy()
+        variances[N_STATE:] *= scenario.truth_drift_multiplier
         return cls(variances, scenario.param_lower, scenario.param_upper)
 
     def perturb(self, hyperstate: np.ndarray, rng: np.random.Generator) -> np.ndarray:

@@ -28,7 +28,8 @@ from planners.tree_search import (
     SearchSettings,
 )
 
-TRUTHS = ("linear",)
+TRUTHS = ("linear", "mujoco")
+DISCRETISATIONS = ("euler", "zoh")
 LEAF_VALUES = ("immediate", "rollout")
 RANDOM_ACTIONS = ("independent", "diagonal")
 
@@ -44,6 +45,9 @@ class Scenario:
     seed: int = 0
     steps: int = 50
     dt: float = 0.1
+    # How the model turns the continuous physics into a step of dt: "euler" (the paper's
+    # explicit Euler step) or "zoh" (the exact step under a zero-order-held input).
+    discretisation: str = "euler"
     u_max: float = 5.0
     truth: str = "linear"
     # Process noise variance on every hyperstate component (the paper's noise axis); the
@@ -62,6 +66,9 @@ class Scenario:
     # The filter's initial state estimate is off by N(0, belief_state_var) per component.
     belief_state_var: float = 0.5
     meas_noise: float = 0.0  # the truth's measurement noise variance (paper: none)
+    # The truth's parameters drift this many times faster than the filter assumes (1: as
+    # the filter assumes; a mismatch knob for either truth).
+    truth_drift_multiplier: float = 1.0
     filter_meas_noise: float = 1e-6  # the filter's R (authors' code: 1e-6)
     reward_position: float = REWARD_PRESETS["code"][0]
     reward_velocity: float = REWARD_PRESETS["code"][1]
@@ -88,6 +95,17 @@ class Scenario:
     # Random proposals: each input uniform (the paper), or one number for all inputs
     # (the authors' code: points on the input box's diagonal).
     tree_random_actions: str = "independent"
+
+    # MuJoCo truth: the scene and its mismatch knobs (docs/FIDELITY.md; each off by default,
+    # which is the paper's physics).
+    mujoco_scene: str = ""  # an MJCF scene file; "": the bundled assets/scene.xml
+    mujoco_substeps: int = 20  # RK4 substeps per control period
+    mujoco_coulomb_friction: float = 0.0  # floor Coulomb friction coefficient
+    mujoco_pusher_mass: float = 0.0  # kg; > 0 makes the pusher a body of its own
+    mujoco_grip_timeconst: float = 0.0  # s; > 0 makes the grip a spring of this time constant
+    mujoco_push_only: float = 0.0  # share of the pulling force the contact cannot transmit
+    mujoco_actuator_lag: float = 0.0  # s; time constant of a first-order lag on the inputs
+    mujoco_sensor_bias: float = 0.0  # added to every measured channel
 
     def search_settings(self) -> SearchSettings:
         """The tree-search settings of this scenario."""
@@ -293,7 +311,9 @@ def _validate(s: Scenario) -> None:
                  "param_lower_bound"):  # fmt: skip
         positive(name)
     for name in ("process_noise", "param_drift_factor", "belief_state_var",
-                 "meas_noise", "reward_position", "reward_velocity", "reward_input"):  # fmt: skip
+                 "meas_noise", "truth_drift_multiplier", "mujoco_coulomb_friction",
+                 "mujoco_pusher_mass", "mujoco_grip_timeconst", "mujoco_actuator_lag",
+                 "reward_position", "reward_velocity", "reward_input"):  # fmt: skip
         non_negative(name)
     if s.steps < 1:
         raise ConfigError(f"steps: must be at least 1, got {s.steps}")
@@ -315,6 +335,23 @@ def _validate(s: Scenario) -> None:
     if s.tree_leaf_value not in LEAF_VALUES:
         raise ConfigError(
             f"tree_leaf_value: expected one of {list(LEAF_VALUES)}, got {s.tree_leaf_value!r}"
+        )
+    if not math.isfinite(s.mujoco_sensor_bias):
+        raise ConfigError(
+            f"mujoco_sensor_bias: must be a finite number, got {s.mujoco_sensor_bias}"
+        )
+    if not 0 <= s.mujoco_push_only <= 1:
+        raise ConfigError(f"mujoco_push_only: must be in [0, 1], got {s.mujoco_push_only}")
+    if s.mujoco_substeps < 1:
+        raise ConfigError(f"mujoco_substeps: must be at least 1, got {s.mujoco_substeps}")
+    if s.mujoco_grip_timeconst > 0 and s.mujoco_pusher_mass == 0:
+        raise ConfigError(
+            "mujoco_grip_timeconst needs mujoco_pusher_mass > 0 (a compliant grip holds a "
+            "pusher body of its own)"
+        )
+    if s.discretisation not in DISCRETISATIONS:
+        raise ConfigError(
+            f"discretisation: expected one of {list(DISCRETISATIONS)}, got {s.discretisation!r}"
         )
     if s.truth not in TRUTHS:
         raise ConfigError(f"truth: expected one of {list(TRUTHS)}, got {s.truth!r}")

@@ -15,7 +15,7 @@ class LinearTruth:
 
     def __init__(self, scenario: Scenario) -> None:
         self._dt = scenario.dt
-        self._noise = HyperstateNoise.of_scenario(scenario)
+        self._noise = HyperstateNoise.of_truth(scenario)
         self._meas_std = np.sqrt(scenario.meas_noise)
         self._xi = np.zeros(11)
         self._rng = np.random.default_rng(0)
