@@ -12,4 +12,8 @@ def make_truth(scenario: Scenario) -> Truth:
         from dualctrl_sim.truth.linear import LinearTruth
 
         return LinearTruth(scenario)
+    if scenario.truth == "mujoco":
+        from dualctrl_sim.truth.mujoco import MujocoTruth
+
+        return MujocoTruth(scenario)
     raise ValueError(f"unknown truth {scenario.truth!r}")

@@ -1,0 +1,95 @@
+"""How far the planners' model is from a world: the linear model's one-step and 10-step
+open-loop prediction errors against a truth, from the same hyperstates under the same inputs.
+
+The model's prediction is the linear truth (the paper's model stepped with the scenario's
+discretisation) started from the same hyperstate. By default both run without process
+noise and drift, so what remains is the mismatch of the physics; ``noise=True`` keeps the
+scenario's drift and sensor noise (then the knobs ``drift_multiplier`` and ``sensor_noise``
+show, along with the noise itself).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from dualctrl_sim.model import N_PARAM, N_STATE, OM, PX, PY, TH, VX, VY
+from dualctrl_sim.scenario import Scenario
+from dualctrl_sim.truth import make_truth
+
+VELOCITIES = [VX, VY, OM]
+OPEN_LOOP_STEPS = 10
+
+
+@dataclass(frozen=True)
+class PredictionError:
+    """Error statistics of the model against a truth over sampled starts (medians and 95th
+    percentiles over the samples)."""
+
+    label: str
+    discretisation: str
+    velocity_change_rel_median: float  # one step: |dv_model - dv_truth| / |dv_truth|
+    velocity_change_rel_p95: float
+    observation_abs_median: float  # one step: max over channels of |z_model - z_truth|
+    position_10_median: float  # 10 steps open loop: |p_model - p_truth| (m)
+    position_10_p95: float
+    angle_10_median: float  # 10 steps open loop: |theta_model - theta_truth| (rad)
+
+
+def sample_starts(
+    scenario: Scenario, samples: int, horizon: int, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray]:
+    """Hyperstates (position in [-2, 2]^2, any angle, velocities ~ N(0, 1), parameters from
+    the scenario's prior) and input sequences uniform in the input box."""
+    starts = np.empty((samples, N_STATE + N_PARAM))
+    for i in range(samples):
+        starts[i] = scenario.draw_initial_hyperstate(rng)
+    starts[:, [PX, PY]] = rng.uniform(-2.0, 2.0, (samples, 2))
+    starts[:, TH] = rng.uniform(-math.pi, math.pi, samples)
+    starts[:, VELOCITIES] = rng.standard_normal((samples, 3))
+    inputs = rng.uniform(-scenario.u_max, scenario.u_max, (samples, horizon, 3))
+    return starts, inputs
+
+
+def prediction_error(
+    scenario: Scenario,
+    label: str,
+    samples: int = 200,
+    seed: int = 0,
+    noise: bool = False,
+) -> PredictionError:
+    """The linear model's prediction errors against ``scenario.truth`` (noise off unless
+    ``noise``); ``label`` names the configuration in reports."""
+    if not noise:
+        scenario = scenario.replace(process_noise=0.0, meas_noise=0.0)
+    model = make_truth(scenario.replace(truth="linear", process_noise=0.0, meas_noise=0.0))
+    truth = make_truth(scenario)
+    starts, inputs = sample_starts(scenario, samples, OPEN_LOOP_STEPS, np.random.default_rng(seed))
+    dv_rel, z_err, pos_err, ang_err = [], [], [], []
+    for k, (start, sequence) in enumerate(zip(starts, inputs, strict=True)):
+        # The same stream for both: the truth's noise draws (if any) stay its own.
+        model.reset(np.random.default_rng([seed, k, 0]), start)
+        truth.reset(np.random.default_rng([seed, k, 1]), start)
+        for step, u in enumerate(sequence):
+            z_model, z_truth = model.step(u), truth.step(u)
+            if step == 0:
+                change_model = model.state()[VELOCITIES] - start[VELOCITIES]
+                change_truth = truth.state()[VELOCITIES] - start[VELOCITIES]
+                scale = max(float(np.linalg.norm(change_truth)), 1e-12)
+                dv_rel.append(float(np.linalg.norm(change_model - change_truth)) / scale)
+                z_err.append(float(np.max(np.abs(z_model - z_truth))))
+        end_model, end_truth = model.state(), truth.state()
+        pos_err.append(float(np.hypot(*(end_model[[PX, PY]] - end_truth[[PX, PY]]))))
+        ang_err.append(abs(float(end_model[TH] - end_truth[TH])))
+    return PredictionError(
+        label=label,
+        discretisation=scenario.discretisation,
+        velocity_change_rel_median=float(np.median(dv_rel)),
+        velocity_change_rel_p95=float(np.percentile(dv_rel, 95)),
+        observation_abs_median=float(np.median(z_err)),
+        position_10_median=float(np.median(pos_err)),
+        position_10_p95=float(np.percentile(pos_err, 95)),
+        angle_10_median=float(np.median(ang_err)),
+    )

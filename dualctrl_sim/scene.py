@@ -1,0 +1,81 @@
+"""The MJCF scene of the box push: where the bundled one lives, and loading a scene with one
+clear error when its path or content is bad."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import mujoco
+
+from dualctrl_sim.scenario import ConfigError
+
+BUNDLED_SCENE = Path(__file__).resolve().parents[1] / "assets" / "scene.xml"
+
+# Names the code relies on (assets/box_push.xml documents each).
+BOX_BODY = "box"
+BOX_JOINTS = ("box_x", "box_y", "box_yaw")
+CONTACT_SITE = "contact"
+PUSHER_GEOM = "pusher"
+WORLD_SITE = "world_frame"
+ACTUATORS = ("force_x", "force_y", "torque")
+SENSORS = (
+    "contact_pos",
+    "contact_vel",
+    "contact_acc",
+    "angle",
+    "angular_velocity",
+    "angular_acc",
+)
+
+
+def scene_path(setting: str) -> Path:
+    """The scene file a ``mujoco_scene`` setting names ("" is the bundled scene)."""
+    path = Path(setting) if setting else BUNDLED_SCENE
+    if not path.is_file():
+        if not setting:
+            raise ConfigError(
+                f"the bundled scene {path} is missing (install from a source checkout with "
+                "`pip install -e .`, or set mujoco_scene)"
+            )
+        raise ConfigError(f"mujoco_scene: no such file: {path}")
+    return path
+
+
+def load_spec(setting: str) -> mujoco.MjSpec:
+    """The parsed scene as an editable ``MjSpec``; ConfigError on unreadable MJCF."""
+    path = scene_path(setting)
+    try:
+        spec = mujoco.MjSpec.from_file(str(path))
+    except ValueError as exc:
+        raise ConfigError(f"mujoco_scene {path}: invalid MJCF: {_one_line(exc)}") from None
+    return spec
+
+
+def compile_spec(spec: mujoco.MjSpec, origin: str) -> mujoco.MjModel:
+    """Compile ``spec`` and check it has every element the box push needs."""
+    try:
+        model = spec.compile()
+    except ValueError as exc:
+        raise ConfigError(f"{origin}: invalid MJCF: {_one_line(exc)}") from None
+    required = [
+        (mujoco.mjtObj.mjOBJ_BODY, (BOX_BODY,)),
+        (mujoco.mjtObj.mjOBJ_JOINT, BOX_JOINTS),
+        (mujoco.mjtObj.mjOBJ_SITE, (CONTACT_SITE, WORLD_SITE)),
+        (mujoco.mjtObj.mjOBJ_ACTUATOR, ACTUATORS),
+        (mujoco.mjtObj.mjOBJ_SENSOR, SENSORS),
+    ]
+    for kind, names in required:
+        for name in names:
+            if mujoco.mj_name2id(model, kind, name) < 0:
+                label = kind.name.removeprefix("mjOBJ_").lower()
+                raise ConfigError(f"{origin}: the scene has no {label} named {name!r}")
+    return model
+
+
+def load_model(setting: str = "") -> mujoco.MjModel:
+    """The compiled scene a ``mujoco_scene`` setting names."""
+    return compile_spec(load_spec(setting), str(scene_path(setting)))
+
+
+def _one_line(exc: Exception) -> str:
+    return " ".join(str(exc).split())
