@@ -10,8 +10,15 @@ Its world-frame image is ``r = R(ptheta) r_b`` and the applied force makes the t
 ``r x F = r_x F_y - r_y F_x`` about the centre of mass, so the net torque is ``T + r x F``.
 
 Continuous-time physics (paper, force and torque equations; viscous friction acts on the
-centre of mass only): ``m a = F - mu_v v`` and ``J alpha = T + r x F``. The discrete step is
-the paper's explicit Euler step: ``p' = p + v dt``, ``v' = v + a dt`` (same for the angle).
+centre of mass only): ``m a = F - mu_v v`` and ``J alpha = T + r x F``. Two discrete steps of
+these equations (``DISCRETISATIONS``; the scenario picks one):
+
+- ``euler`` (default): the paper's explicit Euler step, ``p' = p + v dt``, ``v' = v + a dt``
+  (same for the angle);
+- ``zoh``: the exact step under an input held over ``dt``. The translation is exact; the
+  torque coupling ``r(theta) x F`` is integrated along ``theta + omega t`` (the box turning at
+  its initial rate), so what it still neglects is the angular acceleration's effect on the
+  angle within the step.
 
 Every function exists twice: a plain-Python reference (``*_reference``) that reads like the
 equations, and a numba-compiled version used on the hot paths; the tests hold them equal.
@@ -19,6 +26,7 @@ equations, and a numba-compiled version used on the hot paths; the tests hold th
 
 from __future__ import annotations
 
+import cmath
 import math
 from dataclasses import dataclass
 
@@ -36,6 +44,10 @@ N_INPUT = 3
 HYPERSTATE_NAMES = ("px", "py", "ptheta", "vx", "vy", "omega", "m", "mu_v", "J", "rbx", "rby")
 PARAM_NAMES = HYPERSTATE_NAMES[N_STATE:]
 OBS_NAMES = ("cx", "cy", "ptheta", "cvx", "cvy", "omega", "cax", "cay", "alpha")
+
+# Discretisations of the continuous physics; a name's index is the flag the kernels take.
+DISCRETISATIONS = ("euler", "zoh")
+EULER, ZOH = range(2)
 
 # Reward weights (positive numbers; the reward is minus the weighted L1 norm).
 REWARD_PRESETS: dict[str, tuple[float, float, float]] = {
@@ -71,6 +83,13 @@ class RewardWeights:
         return np.full(N_INPUT, self.input)
 
 
+def discretisation_flag(name: str) -> int:
+    """The kernels' flag (``EULER`` or ``ZOH``) of a discretisation named in ``DISCRETISATIONS``."""
+    if name not in DISCRETISATIONS:
+        raise ValueError(f"unknown discretisation {name!r}; choose from {list(DISCRETISATIONS)}")
+    return DISCRETISATIONS.index(name)
+
+
 # ----------------------------------------------------------------------------------------
 # Plain-Python reference (reads like the paper's equations; used by tests and as the spec).
 # ----------------------------------------------------------------------------------------
@@ -97,6 +116,43 @@ def f_reference(xi: np.ndarray, u: np.ndarray, dt: float) -> np.ndarray:
     out[VX] = xi[VX] + dt * ax
     out[VY] = xi[VY] + dt * ay
     out[OM] = xi[OM] + dt * alpha
+    return out
+
+
+def _held_input_integrals_reference(z: complex) -> tuple[complex, complex]:
+    """``E1(z) = (e^z - 1) / z`` and ``E2(z) = (e^z - 1 - z) / z^2``: over a step ``dt``,
+    ``int_0^dt e^(z t / dt) dt = dt E1(z)`` and its double integral is ``dt^2 E2(z)``. Near
+    ``z = 0``, where the closed forms cancel, their Taylor series."""
+    if abs(z) < 0.1:
+        e1 = sum(z**n / math.factorial(n + 1) for n in range(12))
+        e2 = sum(z**n / math.factorial(n + 2) for n in range(12))
+        return e1, e2
+    ez = cmath.exp(z)
+    return (ez - 1.0) / z, (ez - 1.0 - z) / (z * z)
+
+
+def f_zoh_reference(xi: np.ndarray, u: np.ndarray, dt: float) -> np.ndarray:
+    """One zero-order-hold step of the hyperstate: the continuous physics integrated over
+    ``dt`` with ``u`` held (parameters unchanged; drift is noise).
+
+    With ``k = mu_v / m`` the translation ``v(t) = v e^(-k t) + F / (m k) (1 - e^(-k t))`` is
+    exact: ``v' = v e^(-k dt) + F/m dt phi1``, ``p' = p + v dt phi1 + F/m dt^2 phi2`` with
+    ``phi1 = E1(-k dt)``, ``phi2 = E2(-k dt)``. The torque coupling is
+    ``r(theta) x F = Re[(r_b x F + i r_b . F) e^(i theta)]``; it is integrated along
+    ``theta + omega t``, the angle's path without the step's own angular acceleration.
+    """
+    m, mu, inertia = xi[M], xi[MU], xi[J]
+    out = np.array(xi, dtype=float)
+    phi1, phi2 = (e.real for e in _held_input_integrals_reference(-mu / m * dt))
+    for p, v, force in ((PX, VX, u[0]), (PY, VY, u[1])):
+        out[p] = xi[p] + xi[v] * dt * phi1 + force / m * dt**2 * phi2
+        out[v] = xi[v] * math.exp(-mu / m * dt) + force / m * dt * phi1
+    coupling = complex(
+        xi[RBX] * u[1] - xi[RBY] * u[0], xi[RBX] * u[0] + xi[RBY] * u[1]
+    ) * cmath.exp(1j * xi[TH])
+    e1, e2 = _held_input_integrals_reference(1j * xi[OM] * dt)
+    out[OM] = xi[OM] + (u[2] * dt + (coupling * e1).real * dt) / inertia
+    out[TH] = xi[TH] + xi[OM] * dt + (u[2] * dt**2 / 2 + (coupling * e2).real * dt**2) / inertia
     return out
 
 
@@ -236,6 +292,97 @@ def clip_parameters_into(xi: np.ndarray, lower: np.ndarray, upper: np.ndarray) -
 
 
 # ----------------------------------------------------------------------------------------
+# The zero-order-hold step, compiled (the same integrals as ``f_zoh_reference``, in reals).
+# ----------------------------------------------------------------------------------------
+
+# Below this |argument| the held-input integrals use their Taylor series (14 terms in x,
+# 7 in x^2: truncated below 1e-16 relative), as their closed forms lose up to 1.5 digits to
+# cancellation there.
+_SERIES_BELOW = 0.5
+_INV_FACTORIAL = np.array([1.0 / math.factorial(n) for n in range(16)])
+
+
+@njit(cache=True, error_model="numpy")
+def _series(z: float, first: int, stride: int, terms: int) -> float:
+    """``sum_{n < terms} z^n / (stride n + first)!`` by Horner's rule."""
+    acc = 0.0
+    for n in range(terms - 1, -1, -1):
+        acc = acc * z + _INV_FACTORIAL[stride * n + first]
+    return acc
+
+
+@njit(cache=True, error_model="numpy")
+def _decay_factors(x: float) -> tuple[float, float, float]:
+    """``e^-x``, ``phi1(x) = (1 - e^-x) / x`` and ``phi2(x) = (x - 1 + e^-x) / x^2`` for the
+    friction decay ``x = dt mu_v / m`` (stable near 0 by expm1 and the series)."""
+    if abs(x) < _SERIES_BELOW:
+        phi1 = _series(-x, 1, 1, 14)
+        return 1.0 - x * phi1, phi1, _series(-x, 2, 1, 14)
+    em1 = math.expm1(-x)
+    return 1.0 + em1, -em1 / x, (x + em1) / (x * x)
+
+
+@njit(cache=True, error_model="numpy")
+def _turn_factors(x: float) -> tuple[float, float, float, float]:
+    """For the turn ``x = omega dt`` over the step: ``sin x / x``, ``(1 - cos x) / x`` (the
+    mean of ``e^(i omega t)``, real and imaginary) and ``(1 - cos x) / x^2``,
+    ``(x - sin x) / x^2`` (its double integral over ``dt^2``)."""
+    if abs(x) < _SERIES_BELOW:
+        y = -x * x
+        c1 = _series(y, 1, 2, 7)
+        c2 = _series(y, 2, 2, 7)
+        s2 = x * _series(y, 3, 2, 7)
+    else:
+        half = math.sin(0.5 * x) / x
+        c1 = math.sin(x) / x
+        c2 = 2.0 * half * half
+        s2 = (x - math.sin(x)) / (x * x)
+    return c1, x * c2, c2, s2
+
+
+@njit(cache=True, error_model="numpy")
+def f_zoh_trig_into(
+    xi: np.ndarray, u: np.ndarray, dt: float, c: float, s: float, out: np.ndarray
+) -> None:
+    """Compiled ``f_zoh_reference`` with ``cos``/``sin`` of the angle given; writes into
+    ``out`` (not aliasing ``xi``)."""
+    inv_m = 1.0 / xi[6]
+    decay, phi1, phi2 = _decay_factors(xi[7] * inv_m * dt)
+    for k in range(2):
+        accel = u[k] * inv_m
+        out[k] = xi[k] + xi[3 + k] * dt * phi1 + accel * dt * dt * phi2
+        out[3 + k] = xi[3 + k] * decay + accel * dt * phi1
+    # r(theta) x F = cross cos(theta) - dot sin(theta), integrated along theta + omega t.
+    cross = xi[9] * u[1] - xi[10] * u[0]
+    dot = xi[9] * u[0] + xi[10] * u[1]
+    c1, s1, c2, s2 = _turn_factors(xi[5] * dt)
+    mean_torque = u[2] + cross * (c * c1 - s * s1) - dot * (s * c1 + c * s1)
+    held_torque = 0.5 * u[2] + cross * (c * c2 - s * s2) - dot * (s * c2 + c * s2)
+    inv_j = 1.0 / xi[8]
+    out[2] = xi[2] + xi[5] * dt + held_torque * dt * dt * inv_j
+    out[5] = xi[5] + mean_torque * dt * inv_j
+    for i in range(6, 11):
+        out[i] = xi[i]
+
+
+@njit(cache=True, error_model="numpy")
+def f_zoh_compiled(xi: np.ndarray, u: np.ndarray, dt: float) -> np.ndarray:
+    """Compiled ``f_zoh_reference`` returning a new array."""
+    out = np.empty(11)
+    f_zoh_trig_into(xi, u, dt, math.cos(xi[2]), math.sin(xi[2]), out)
+    return out
+
+
+@njit(cache=True, error_model="numpy")
+def step_compiled(xi: np.ndarray, u: np.ndarray, dt: float, discretisation: int) -> np.ndarray:
+    """The model's step under ``discretisation`` (``EULER``: ``f_compiled``, ``ZOH``:
+    ``f_zoh_compiled``), returning a new array."""
+    if discretisation == ZOH:
+        return f_zoh_compiled(xi, u, dt)
+    return f_compiled(xi, u, dt)
+
+
+# ----------------------------------------------------------------------------------------
 # Linearisation for MPC: x' = A(theta) x + B(theta, ptheta) u on the 6 physical states.
 # ----------------------------------------------------------------------------------------
 
@@ -260,4 +407,31 @@ def linear_dynamics(xi_hat: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarr
     b[5, 0] = -dt * ry / inertia
     b[5, 1] = dt * rx / inertia
     b[5, 2] = dt / inertia
+    return a, b
+
+
+@njit(cache=True, error_model="numpy")
+def linear_dynamics_zoh(xi_hat: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """``(A, B)`` of the zero-order-hold step at ``xi_hat`` (parameters and angle frozen).
+
+    Exact for the translation. The rotation keeps the angle of the torque coupling frozen,
+    as ``linear_dynamics`` does (the turn within the step would make it nonlinear), so the
+    held torque drives ``omega`` by ``dt`` and the angle by ``dt^2 / 2`` over ``J``.
+    """
+    m, mu, inertia = xi_hat[M], xi_hat[MU], xi_hat[J]
+    decay, phi1, phi2 = _decay_factors(dt * mu / m)
+    c, s = math.cos(xi_hat[TH]), math.sin(xi_hat[TH])
+    rx = c * xi_hat[RBX] - s * xi_hat[RBY]
+    ry = s * xi_hat[RBX] + c * xi_hat[RBY]
+    a = np.eye(N_STATE)
+    a[0, 3] = a[1, 4] = dt * phi1
+    a[2, 5] = dt
+    a[3, 3] = a[4, 4] = decay
+    b = np.zeros((N_STATE, N_INPUT))
+    b[0, 0] = b[1, 1] = dt * dt * phi2 / m
+    b[3, 0] = b[4, 1] = dt * phi1 / m
+    coupling = (-ry / inertia, rx / inertia, 1.0 / inertia)
+    for k in range(N_INPUT):
+        b[5, k] = dt * coupling[k]
+        b[2, k] = 0.5 * dt * dt * coupling[k]
     return a, b

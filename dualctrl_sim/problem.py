@@ -16,14 +16,22 @@ from dualctrl_sim.model import (
     N_HYPER,
     N_OBS,
     N_STATE,
+    ZOH,
     clip_parameters_into,
-    f_compiled,
+    discretisation_flag,
     h_compiled,
     linear_dynamics,
+    linear_dynamics_zoh,
     reward_compiled,
+    step_compiled,
 )
 from dualctrl_sim.scenario import Scenario
-from dualctrl_sim.ukf import UKF, cholesky_lower_into, factor_or_repair, ukf_step
+from dualctrl_sim.ukf import (
+    UKF,
+    cholesky_lower_into,
+    factor_or_repair,
+    ukf_step,
+)
 from planners.base import GaussianBelief, LinearL1Model, TreeModel
 
 _DRAWS = 2 * N_HYPER + N_OBS  # normals per generative step: sample, process noise, sensor
@@ -40,12 +48,13 @@ def _simulated_observation(
     meas_std: np.ndarray,
     lower: np.ndarray,
     upper: np.ndarray,
+    discretisation: int,
 ) -> np.ndarray:
     """The observation of one simulated step from ``N(mean, cov)``: a hyperstate drawn from
-    the belief (parameters truncated), stepped by ``f``, perturbed by the process noise
-    (parameters truncated again) and observed by ``h`` with sensor noise; ``normals`` holds
-    the standard normal draws in that order. A covariance that is not positive definite is
-    sampled through its repaired copy."""
+    the belief (parameters truncated), stepped by ``f`` (as ``discretisation`` says),
+    perturbed by the process noise (parameters truncated again) and observed by ``h`` with
+    sensor noise; ``normals`` holds the standard normal draws in that order. A covariance
+    that is not positive definite is sampled through its repaired copy."""
     n = mean.shape[0]
     chol = np.empty((n, n))
     if not cholesky_lower_into(cov, chol):
@@ -55,7 +64,7 @@ def _simulated_observation(
         for j in range(i + 1):
             xi[i] += chol[i, j] * normals[j]
     clip_parameters_into(xi, lower, upper)
-    nxt = f_compiled(xi, u, dt)
+    nxt = step_compiled(xi, u, dt, discretisation)
     for i in range(n):
         nxt[i] += noise_std[i] * normals[n + i]
     clip_parameters_into(nxt, lower, upper)
@@ -68,7 +77,8 @@ def _simulated_observation(
 class PushData(NamedTuple):
     """What the compiled kernels of the push need: the step, the noise standard
     deviations of the generative model, the parameter bounds, the UKF's noise and weights,
-    the reward weights, the input bound and the terminal covariance trace."""
+    the reward weights, the input bound, the terminal covariance trace and the model's
+    discretisation (``EULER`` or ``ZOH``)."""
 
     dt: float
     noise_std: np.ndarray
@@ -84,6 +94,7 @@ class PushData(NamedTuple):
     input_w: np.ndarray
     u_max: np.ndarray
     terminal_trace: float
+    discretisation: int
 
 
 @njit(cache=True)
@@ -91,10 +102,10 @@ def _generate(d, mean, cov, u, rng):
     """G(b, u) as a kernel: the UKF update on a simulated observation, and R(b.mean, u)."""
     normals = rng.standard_normal(_DRAWS)
     z = _simulated_observation(
-        mean, cov, u, normals, d.dt, d.noise_std, d.meas_std, d.lower, d.upper
+        mean, cov, u, normals, d.dt, d.noise_std, d.meas_std, d.lower, d.upper, d.discretisation
     )
     new_mean, new_cov, _ = ukf_step(
-        mean, cov, u, z, d.dt, d.q, d.r, d.wm, d.wc, d.gamma, d.lower, d.upper
+        mean, cov, u, z, d.dt, d.q, d.r, d.wm, d.wc, d.gamma, d.lower, d.upper, d.discretisation
     )
     return new_mean, new_cov, reward_compiled(mean, u, d.state_w, d.input_w)
 
@@ -102,7 +113,8 @@ def _generate(d, mean, cov, u, rng):
 @njit(cache=True)
 def _propagate(d, mean, cov, u):
     """QMDP's step: the mean hyperstate stepped by ``f`` without noise, and R(mean, u)."""
-    return f_compiled(mean, u, d.dt), reward_compiled(mean, u, d.state_w, d.input_w)
+    nxt = step_compiled(mean, u, d.dt, d.discretisation)
+    return nxt, reward_compiled(mean, u, d.state_w, d.input_w)
 
 
 @njit(cache=True)
@@ -117,10 +129,14 @@ def _reward(d, mean, u):
 
 @njit(cache=True)
 def _linearise(d, estimate):
-    """The linear model at ``estimate`` with its parameters truncated to their bounds."""
+    """The linear model of the discretised step at ``estimate``, its parameters truncated to
+    their bounds."""
     xi = estimate.copy()
     clip_parameters_into(xi, d.lower, d.upper)
-    a, b = linear_dynamics(xi, d.dt)
+    if d.discretisation == ZOH:
+        a, b = linear_dynamics_zoh(xi, d.dt)
+    else:
+        a, b = linear_dynamics(xi, d.dt)
     return a, b, xi[:N_STATE].copy(), d.state_w, d.input_w, d.u_max
 
 
@@ -129,7 +145,8 @@ class BoxPushProblem:
     the same kernels behind the Python methods) and a linearisable problem for MPC.
 
     Tree search always steps beliefs with the compiled UKF, whatever the scenario's
-    ``ukf_backend`` (which applies to the episode's filter).
+    ``ukf_backend`` (which applies to the episode's filter). Every kernel steps the model
+    by the scenario's ``discretisation``.
     """
 
     def __init__(self, scenario: Scenario, ukf: UKF | None = None) -> None:
@@ -142,7 +159,7 @@ class BoxPushProblem:
             float(scenario.dt), np.sqrt(np.diag(f.q)), np.sqrt(np.diag(f.r)), f.lower, f.upper,
             f.q, f.r, f.wm, f.wc, float(f.gamma), scenario.reward_weights.state_vector(),
             scenario.reward_weights.input_vector(), scenario.u_bound,
-            float(scenario.terminal_cov_trace),
+            float(scenario.terminal_cov_trace), discretisation_flag(scenario.discretisation),
         )  # fmt: skip
 
     def tree_model(self) -> TreeModel:

@@ -168,6 +168,7 @@ class Scenario:
             self.param_upper,
             UKFSettings(self.ukf_alpha, self.ukf_beta, self.ukf_kappa),
             backend or self.ukf_backend,
+            self.discretisation,
         )
 
     # -- initial conditions ----------------------------------------------------------------

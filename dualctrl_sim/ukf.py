@@ -25,13 +25,17 @@ import numpy as np
 from numba import njit
 
 from dualctrl_sim.model import (
+    EULER,
     N_HYPER,
     N_OBS,
+    ZOH,
     clip_parameters_into,
-    f_compiled,
+    discretisation_flag,
     f_trig_into,
+    f_zoh_trig_into,
     h_compiled,
     h_trig_into,
+    step_compiled,
 )
 from planners.base import GaussianBelief
 
@@ -213,12 +217,15 @@ def _map_sigma_points(
     lower: np.ndarray,
     upper: np.ndarray,
     observe: bool,
+    discretisation: int,
     out: np.ndarray,
 ) -> None:
-    """``f`` (or ``h`` when ``observe``) on every sigma point with its parameters truncated
-    to their bounds: the model is only defined there (a sigma point of the paper's prior
-    variance 0.5 reaches negative masses). Only a few sigma points move the angle, so the
-    central point's trigonometry is reused for the others."""
+    """``f`` (stepped by ``discretisation``; or ``h`` when ``observe``) on every sigma point
+    with its parameters truncated to their bounds: the model is only defined there (a sigma
+    point of the paper's prior variance 0.5 reaches negative masses). Only a few sigma points
+    move the angle, so the central point's trigonometry is reused for the others. Callers
+    pass ``observe`` and ``discretisation`` as constants: numba compiles a specialisation
+    for each, with the branches folded away."""
     copy = np.empty(sig.shape[1])
     th0 = sig[0, 2]
     c0, s0 = math.cos(th0), math.sin(th0)
@@ -235,6 +242,8 @@ def _map_sigma_points(
         c, s = (c0, s0) if th == th0 else (math.cos(th), math.sin(th))
         if observe:
             h_trig_into(point, u, c, s, out[i])
+        elif discretisation == ZOH:
+            f_zoh_trig_into(point, u, dt, c, s, out[i])
         else:
             f_trig_into(point, u, dt, c, s, out[i])
 
@@ -253,9 +262,11 @@ def ukf_step(
     gamma: float,
     lower: np.ndarray,
     upper: np.ndarray,
+    discretisation: int,
 ) -> tuple[np.ndarray, np.ndarray, int]:
-    """One UKF predict + update: the new mean, covariance and the number of repairs.
-    The inputs are not modified (a non-PD ``cov`` is repaired on a copy)."""
+    """One UKF predict + update, the model stepped by ``discretisation`` (``EULER`` or
+    ``ZOH``): the new mean, covariance and the number of repairs. The inputs are not
+    modified (a non-PD ``cov`` is repaired on a copy)."""
     n = mean.shape[0]
     nz = z.shape[0]
     ns = 2 * n + 1
@@ -265,11 +276,15 @@ def ukf_step(
     sig_f = np.empty((ns, n))
     sig_h = np.empty((ns, nz))
 
-    # Predict: propagate sigma points of the prior through f.
+    # Predict: propagate sigma points of the prior through f (the discretisation as a
+    # constant, so the Euler path compiles as it would without the choice).
     if not cholesky_lower_into(cov, chol):
         repairs += factor_or_repair(cov.copy(), chol)
     _sigma_points_into(mean, chol, gamma, sig)
-    _map_sigma_points(sig, u, dt, lower, upper, False, sig_f)
+    if discretisation == ZOH:
+        _map_sigma_points(sig, u, dt, lower, upper, False, ZOH, sig_f)
+    else:
+        _map_sigma_points(sig, u, dt, lower, upper, False, EULER, sig_f)
     x_pred = _weighted_mean(sig_f, wm)
     dev_x = np.empty((n, ns))
     wdev_x = np.empty((n, ns))
@@ -283,7 +298,7 @@ def ukf_step(
     # Update: redraw sigma points from the prediction and pass them through h.
     repairs += factor_or_repair(p_pred, chol)
     _sigma_points_into(x_pred, chol, gamma, sig)
-    _map_sigma_points(sig, u, dt, lower, upper, True, sig_h)
+    _map_sigma_points(sig, u, dt, lower, upper, True, EULER, sig_h)  # h: no step
     z_pred = _weighted_mean(sig_h, wm)
     dev_z = np.empty((nz, ns))
     wdev_z = np.empty((nz, ns))
@@ -361,7 +376,8 @@ def divergence_statistic(error: np.ndarray, cov: np.ndarray) -> float:
 
 
 class UKF:
-    """UKF over the hyperstate for the paper's model with additive noise ``Q``, ``R``."""
+    """UKF over the hyperstate for the paper's model with additive noise ``Q``, ``R``, the
+    model stepped by ``discretisation`` (one of ``model.DISCRETISATIONS``)."""
 
     def __init__(
         self,
@@ -372,9 +388,12 @@ class UKF:
         param_upper: np.ndarray,
         settings: UKFSettings | None = None,
         backend: str = "fast",
+        discretisation: str = "euler",
     ) -> None:
         if backend not in BACKENDS:
             raise ValueError(f"unknown UKF backend {backend!r}; choose from {list(BACKENDS)}")
+        self.discretisation = discretisation
+        self._discretisation_flag = discretisation_flag(discretisation)
         self.dt = float(dt)
         self.q = np.array(process_cov, dtype=float)
         self.r = np.array(meas_cov, dtype=float)
@@ -390,7 +409,7 @@ class UKF:
         if self._filterpy is None:
             mean, cov, repairs = ukf_step(
                 belief.mean, belief.cov, u, z, self.dt, self.q, self.r, self.wm, self.wc,
-                self.gamma, self.lower, self.upper,
+                self.gamma, self.lower, self.upper, self._discretisation_flag,
             )  # fmt: skip
             return UKFStep(GaussianBelief(mean, cov), repairs)
         return self._filterpy_step(
@@ -424,7 +443,7 @@ def _make_filterpy_filter(ukf: UKF):
         dim_z=N_OBS,
         dt=ukf.dt,
         hx=lambda x, u: h_compiled(_truncated(x, ukf), u),
-        fx=lambda x, dt, u: f_compiled(_truncated(x, ukf), u, dt),
+        fx=lambda x, dt, u: step_compiled(_truncated(x, ukf), u, dt, ukf._discretisation_flag),
         points=points,
     )
     kf.Q = ukf.q.copy()

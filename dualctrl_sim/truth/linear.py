@@ -1,11 +1,12 @@
-"""The paper's own model as the world: Euler-stepped dynamics with process noise on all 11
-hyperstate components and truncated parameters."""
+"""The paper's own model as the world: its dynamics stepped by the scenario's discretisation
+(Euler or zero-order hold), with process noise on all 11 hyperstate components and
+truncated parameters."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from dualctrl_sim.model import f_compiled, h_compiled
+from dualctrl_sim.model import discretisation_flag, h_compiled, step_compiled
 from dualctrl_sim.noise import HyperstateNoise
 from dualctrl_sim.scenario import Scenario
 
@@ -15,6 +16,7 @@ class LinearTruth:
 
     def __init__(self, scenario: Scenario) -> None:
         self._dt = scenario.dt
+        self._discretisation = discretisation_flag(scenario.discretisation)
         self._noise = HyperstateNoise.of_truth(scenario)
         self._meas_std = np.sqrt(scenario.meas_noise)
         self._xi = np.zeros(11)
@@ -28,7 +30,8 @@ class LinearTruth:
     def step(self, u: np.ndarray) -> np.ndarray:
         """One control period; the observation ``h(xi', u)`` of the new state."""
         u = np.asarray(u, dtype=float)
-        self._xi = self._noise.perturb(f_compiled(self._xi, u, self._dt), self._rng)
+        stepped = step_compiled(self._xi, u, self._dt, self._discretisation)
+        self._xi = self._noise.perturb(stepped, self._rng)
         z = h_compiled(self._xi, u)
         if self._meas_std > 0.0:
             z += self._meas_std * self._rng.standard_normal(z.size)
