@@ -8,7 +8,6 @@ Timelines: ``step`` (sequence) and ``sim_time`` (duration). The entity paths are
 
 from __future__ import annotations
 
-import math
 import os
 import tempfile
 from collections.abc import Iterable
@@ -18,9 +17,10 @@ from pathlib import Path
 import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
-from scipy.stats import chi2
 
-from dualctrl_sim.model import N_STATE, PARAM_NAMES, PX, PY, RBX, RBY, TH
+from dualctrl_sim.geometry import contact_points, position_ellipses
+from dualctrl_sim.geometry import quaternions_z as _quaternions_z
+from dualctrl_sim.model import N_STATE, PARAM_NAMES, PX, PY, TH
 from dualctrl_sim.results import EpisodeResult, publish
 from planners.base import TreeArrays, TreeStatistics
 
@@ -227,31 +227,6 @@ def _style(
 ) -> None:
     rgba = np.array([[*colour, 255]], dtype=np.uint8)  # uint8 arrays skip a slow conversion
     rec.log(entity, rr.SeriesLines(colors=rgba, names=[name], widths=[width]), static=True)
-
-
-def _quaternions_z(angles: np.ndarray) -> np.ndarray:
-    """xyzw quaternions of rotations by ``angles`` about +z (Rerun's convention)."""
-    half = 0.5 * np.asarray(angles)
-    return np.column_stack([np.zeros_like(half), np.zeros_like(half), np.sin(half), np.cos(half)])
-
-
-def contact_points(hyperstates: np.ndarray) -> np.ndarray:
-    """World-frame contact points ``p + R(theta) r_b`` of a series of hyperstates (N x 2)."""
-    c, s = np.cos(hyperstates[:, TH]), np.sin(hyperstates[:, TH])
-    x = hyperstates[:, PX] + c * hyperstates[:, RBX] - s * hyperstates[:, RBY]
-    y = hyperstates[:, PY] + s * hyperstates[:, RBX] + c * hyperstates[:, RBY]
-    return np.column_stack([x, y])
-
-
-def position_ellipses(covs: np.ndarray, confidence: float) -> tuple[np.ndarray, np.ndarray]:
-    """Half-sizes (N x 3) and xyzw rotations (N x 4) of the position confidence ellipses:
-    axes sqrt(chi2_2(confidence) * eigenvalue) along the eigenvectors of the 2x2 block."""
-    block = covs[:, :2, :2]
-    values, vectors = np.linalg.eigh(block)
-    scale = math.sqrt(chi2.ppf(confidence, df=2))
-    half = np.column_stack([scale * np.sqrt(np.maximum(values, 0.0)), np.full(len(covs), 0.01)])
-    angle = np.arctan2(vectors[:, 1, 0], vectors[:, 0, 0])  # direction of the first axis
-    return half, _quaternions_z(angle)
 
 
 def _log_world(rec: rr.RecordingStream, result: EpisodeResult, options: RecordingOptions) -> None:
