@@ -5,7 +5,7 @@
   <statistic center="0.5 0.5 0.2" extent="4"/>
 
   <visual>
-    <headlight diffuse="0.6 0.6 0.6" ambient="0.3 0.3 0.3" specular="0 0 0"/>
+    <headlight diffuse="0.35 0.35 0.35" ambient="0.2 0.2 0.2" specular="0 0 0"/>
     <rgba haze="0.15 0.25 0.35 1"/>
     <global azimuth="-120" elevation="-45" offwidth="1920" offheight="1080"/>
   </visual>
@@ -20,7 +20,7 @@
   </asset>
 
   <worldbody>
-    <light pos="0 0 6" dir="0 0 -1" directional="true"/>
+    <light pos="0 0 6" dir="0 0 -1" directional="true" diffuse="0.6 0.6 0.6"/>
     <geom name="floor" size="0 0 0.05" type="plane" material="groundplane" friction="0 0 0"/>
     <camera name="overview" pos="1.5 -5.5 6.5" xyaxes="1 0 0 0 0.76 0.65" fovy="45"/>
     <camera name="top" pos="0.5 0.5 9" xyaxes="1 0 0 0 1 0" fovy="45"/>

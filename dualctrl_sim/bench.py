@@ -1,6 +1,7 @@
 """Benchmarks of the hot paths (`dualctrl bench`): UKF fast path vs filterpy, the MPC solve
-(OSQP and the compiled simplex), f/h evaluations, and whole MCTS and QMDP decisions at the
-paper's settings. Medians of many repetitions, after a warm-up, on one core."""
+(OSQP and the compiled simplex), f/h evaluations, whole MCTS and QMDP decisions at the
+paper's settings, a MuJoCo control step and video rendering. Medians of many repetitions,
+after a warm-up, on one core."""
 
 from __future__ import annotations
 
@@ -75,18 +76,22 @@ def run_benchmarks(scenario: Scenario | None = None, quick: bool = False) -> dic
     simplex_us = median_us(lambda: simplex.solve(models[next(counter) % len(models)]), reps)
 
     xi = belief.mean
-    return tree_benchmarks(scenario, quick) | {
-        "mpc_simplex_us": simplex_us,
-        "ukf_fast_us": ukf_fast,
-        "ukf_filterpy_us": ukf_ref,
-        "ukf_speedup": ukf_ref / ukf_fast,
-        "mpc_solve_us": mpc_us,
-        "mpc_iterations_median": float(np.median(iterations)),
-        "f_compiled_us": median_us(lambda: f_compiled(xi, u, scenario.dt), reps),
-        "h_compiled_us": median_us(lambda: h_compiled(xi, u), reps),
-        "f_reference_us": median_us(lambda: f_reference(xi, u, scenario.dt), reps),
-        "h_reference_us": median_us(lambda: h_reference(xi, u), reps),
-    }
+    return (
+        tree_benchmarks(scenario, quick)
+        | world_benchmarks(scenario, quick)
+        | {
+            "mpc_simplex_us": simplex_us,
+            "ukf_fast_us": ukf_fast,
+            "ukf_filterpy_us": ukf_ref,
+            "ukf_speedup": ukf_ref / ukf_fast,
+            "mpc_solve_us": mpc_us,
+            "mpc_iterations_median": float(np.median(iterations)),
+            "f_compiled_us": median_us(lambda: f_compiled(xi, u, scenario.dt), reps),
+            "h_compiled_us": median_us(lambda: h_compiled(xi, u), reps),
+            "f_reference_us": median_us(lambda: f_reference(xi, u, scenario.dt), reps),
+            "h_reference_us": median_us(lambda: h_reference(xi, u), reps),
+        }
+    )
 
 
 def tree_benchmarks(scenario: Scenario, quick: bool = False) -> dict[str, float]:
@@ -120,3 +125,27 @@ def tree_benchmarks(scenario: Scenario, quick: bool = False) -> dict[str, float]
             out["mcts_belief_nodes"] = float(info["tree"].belief_nodes)
             out["mcts_action_nodes"] = float(info["tree"].action_nodes)
     return out
+
+
+def world_benchmarks(scenario: Scenario, quick: bool = False) -> dict[str, float]:
+    """Median wall time of one MuJoCo control step (substeps, parameter drift, sensors) over
+    an episode's worth of random inputs at the scenario's settings, restarted every 50
+    steps; and the frames per second of rendering and encoding a 640x480 video."""
+    from dualctrl_sim.truth import make_truth
+
+    world = scenario.replace(truth="mujoco")
+    truth = make_truth(world)
+    rng = np.random.default_rng(0)
+    inputs = rng.uniform(-world.u_max, world.u_max, (50, 3))
+    start = world.draw_initial_hyperstate(rng)
+    times = []
+    for _ in range(2 if quick else 20):
+        truth.reset(np.random.default_rng(1), start)
+        for u in inputs:
+            t0 = time.perf_counter()
+            truth.step(u)
+            times.append(time.perf_counter() - t0)
+    from dualctrl_sim.render import render_benchmark
+
+    rendering = render_benchmark(frames=20 if quick else 60)
+    return {"mujoco_step_ms": float(np.median(times) * 1e3), "render_fps": rendering["render_fps"]}

@@ -1,4 +1,5 @@
-"""The ``dualctrl`` command line: ``run`` one episode, ``bench`` the hot paths.
+"""The ``dualctrl`` command line: ``run`` one episode, ``render`` its video, measure the
+``model-error`` against a world, ``bench`` the hot paths.
 
 Errors a user can cause end with one line on stderr and exit code 2, and nothing written.
 """
@@ -6,6 +7,7 @@ Errors a user can cause end with one line on stderr and exit code 2, and nothing
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import sys
@@ -13,12 +15,14 @@ from pathlib import Path
 from typing import Any, NoReturn
 
 from dualctrl_sim.scenario import ConfigError, Scenario, build_scenario, load_toml
+from dualctrl_sim.truth.knobs import KNOBS, parse_knobs
 
 EXIT_USAGE = 2
 
 # CLI option -> scenario field, for the options that map one to one.
 SCENARIO_OPTIONS = {
     "truth": "truth",
+    "discretisation": "discretisation",
     "steps": "steps",
     "seed": "seed",
     "process_noise": "process_noise",
@@ -55,18 +59,16 @@ def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="dualctrl", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
-    run = sub.add_parser("run", help="run one episode: summary.json, arrays.npz, a .rrd recording")
+    run = sub.add_parser(
+        "run", help="run one episode: summary.json, arrays.npz, a .rrd recording, an mp4"
+    )
     run.add_argument(
         "--planner",
         default="mpc",
         help="mcts, qmdp, mpc, mpc-oracle, mpc-cautious, or package.module:ClassName",
     )
-    run.add_argument(
-        "--config", type=Path, help="TOML file of scenario settings (CLI options override it)"
-    )
-    run.add_argument("--truth", help="ground truth (default: linear)")
+    _add_world_options(run)
     run.add_argument("--steps", type=int, help="control steps (default: 50)")
-    run.add_argument("--seed", type=int, help="scenario seed (default: 0)")
     run.add_argument(
         "--episode", type=int, default=0, help="episode index within the seed (default: 0)"
     )
@@ -113,7 +115,35 @@ def build_parser() -> argparse.ArgumentParser:
         help="steps whose search tree is drawn in the recording: 0,10,20 | every:N | none "
         "(default: every:10; tree planners only)",
     )
+    run.add_argument("--video", type=Path, help="also render the episode to this .mp4")
+    _add_video_options(run)
     run.add_argument("--quiet", action="store_true", help="print nothing on success")
+
+    render = sub.add_parser("render", help="render a saved episode (its arrays.npz) to an mp4")
+    render.add_argument("episode", type=Path, help="a run's output folder or its arrays.npz")
+    render.add_argument("--out", type=Path, required=True, help="the .mp4 to write")
+    render.add_argument("--scene", default="", help="an MJCF scene (default: the bundled one)")
+    _add_video_options(render)
+
+    error = sub.add_parser(
+        "model-error",
+        help="the linear model's one-step and 10-step prediction errors against a truth",
+    )
+    _add_world_options(error, truth_default="mujoco")
+    error.add_argument(
+        "--severities",
+        action="store_true",
+        help="also each knob alone at its mild, moderate and severe settings",
+    )
+    error.add_argument(
+        "--samples", type=int, default=200, help="sampled starts per row (default: 200)"
+    )
+    error.add_argument(
+        "--noise",
+        action="store_true",
+        help="keep the scenario's process noise and drift (default: off, the physics alone)",
+    )
+    error.add_argument("--json", type=Path, help="also write the rows as JSON")
 
     bench = sub.add_parser("bench", help="micro-benchmarks of the UKF, MPC and model")
     bench.add_argument("--json", type=Path, help="also write the results as a flat JSON object")
@@ -121,11 +151,49 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _add_world_options(parser: argparse.ArgumentParser, truth_default: str = "linear") -> None:
+    """Options that choose the scenario and its world: config, truth, knobs, model."""
+    parser.add_argument(
+        "--config", type=Path, help="TOML file of scenario settings (CLI options override it)"
+    )
+    parser.add_argument(
+        "--truth", help=f"ground truth: linear or mujoco (default: {truth_default})"
+    )
+    parser.add_argument(
+        "--knob",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="a MuJoCo mismatch knob (repeatable): " + ", ".join(KNOBS),
+    )
+    parser.add_argument(
+        "--discretisation",
+        choices=["euler", "zoh"],
+        help="the model's step: the paper's Euler step or the exact zero-order hold "
+        "(default: euler)",
+    )
+    parser.add_argument("--seed", type=int, help="scenario seed (default: 0)")
+
+
+def _add_video_options(parser: argparse.ArgumentParser) -> None:
+    """Size, frame rate and camera of a rendered video."""
+    group = parser.add_argument_group("video")
+    group.add_argument("--width", type=int, default=640, help="frame width (default: 640)")
+    group.add_argument("--height", type=int, default=480, help="frame height (default: 480)")
+    group.add_argument(
+        "--fps", type=float, default=10.0, help="frames per second (default: 10, real time)"
+    )
+    group.add_argument(
+        "--camera", default="overview", help="a camera of the scene (default: overview)"
+    )
+
+
 def _scenario_from_args(args: argparse.Namespace) -> Scenario:
-    """Defaults, then the --config file, then the command-line options."""
+    """Defaults, then the --config file, then the command-line options and knobs."""
     values: dict[str, Any] = load_toml(args.config) if args.config else {}
+    values |= parse_knobs(args.knob)
     for option, field_name in SCENARIO_OPTIONS.items():
-        value = getattr(args, option)
+        value = getattr(args, option, None)
         if value is None:
             continue
         if field_name == "reward_preset":  # the CLI preset overrides the config's weights
@@ -178,22 +246,112 @@ def _run(args: argparse.Namespace) -> None:
         fail(str(exc))
     if args.rrd is not None and args.rrd.suffix != ".rrd":
         fail(f"--rrd: expected a path ending in .rrd, got {args.rrd}")
+    if args.video is not None and args.video.suffix != ".mp4":
+        fail(f"--video: expected a path ending in .mp4, got {args.video}")
     policy = build_policy(args.planner, scenario)
-    for folder in (args.out, *([args.rrd.parent] if args.rrd is not None else [])):
+    extra = [path.parent for path in (args.rrd, args.video) if path is not None]
+    for folder in (args.out, *extra):
         _check_writable(folder)
-    result = run_episode(scenario, policy, episode=args.episode, tree_steps=tree_steps)
-    try:  # the recording first: if its folder fails, no summary claims a finished run
-        recording = None
-        if args.rrd is not None:
-            options = RecordingOptions(tree_steps=tree_steps)
-            recording = write_recording(result, args.rrd, options)
-        paths = result.save(args.out)
-        if recording is not None:
-            paths["recording"] = recording
-    except OSError as exc:  # e.g. a folder that exists on paper only, a full disk
-        fail(f"cannot write the outputs: {exc.strerror or exc} ({exc.filename or ''})")
+    with contextlib.ExitStack() as stack:
+        renderer = None
+        if args.video is not None:  # opened first: a missing GL backend fails before the run
+            from dualctrl_sim.render import VideoRenderer
+
+            options = _video_options(args, scenario.mujoco_scene)
+            renderer = stack.enter_context(VideoRenderer(options))
+        result = run_episode(scenario, policy, episode=args.episode, tree_steps=tree_steps)
+        try:  # the recording and video first: if they fail, no summary claims a finished run
+            written = {}
+            if args.rrd is not None:
+                options = RecordingOptions(tree_steps=tree_steps)
+                written["recording"] = write_recording(result, args.rrd, options)
+            if renderer is not None:
+                written["video"] = renderer.write(result, args.video)
+            paths = result.save(args.out) | written
+        except OSError as exc:  # e.g. a folder that exists on paper only, a full disk
+            fail(f"cannot write the outputs: {exc.strerror or exc} ({exc.filename or ''})")
     if not args.quiet:
         _print_summary(result.summary(), paths)
+
+
+def _video_options(args: argparse.Namespace, scene: str) -> Any:
+    from dualctrl_sim.render import RenderOptions
+
+    return RenderOptions(
+        width=args.width, height=args.height, fps=args.fps, camera=args.camera, scene=scene
+    )
+
+
+def _render(args: argparse.Namespace) -> None:
+    from dualctrl_sim.render import load_episode_arrays, render_episode
+
+    if args.out.suffix != ".mp4":
+        fail(f"--out: expected a path ending in .mp4, got {args.out}")
+    _check_writable(args.out.parent)
+    episode = load_episode_arrays(args.episode)
+    path = render_episode(episode, args.out, _video_options(args, args.scene))
+    print(f"wrote {path}")
+
+
+def _model_error(args: argparse.Namespace) -> None:
+    from dualctrl_sim.model_error import prediction_error
+    from dualctrl_sim.truth.knobs import KNOBS
+
+    if args.samples < 1:
+        fail(f"--samples must be at least 1, got {args.samples}")
+    if args.json is not None:
+        _check_writable(args.json.parent)
+    scenario = _scenario_from_args(args)
+    if args.truth is None and not (args.config and "truth" in load_toml(args.config)):
+        scenario = scenario.replace(truth="mujoco")
+    defaults = Scenario().to_dict()
+    matched = scenario.replace(**{knob.field: defaults[knob.field] for knob in KNOBS.values()})
+    configurations = [("matched", matched)]
+    if args.knob:
+        configurations.append((" ".join(args.knob), scenario))
+    if args.severities:
+        for name, knob in KNOBS.items():
+            for value in knob.severity:
+                changes = {knob.field: int(value) if knob.field == "mujoco_substeps" else value}
+                if name == "grip_timeconst":
+                    changes["mujoco_pusher_mass"] = KNOBS["pusher_mass"].severity[1]
+                configurations.append((f"{name}={value:g}", matched.replace(**changes)))
+    rows = []
+    for i, (label, config) in enumerate(configurations):
+        for method in ("euler", "zoh"):
+            print(f"[{i + 1}/{len(configurations)}] {label} ({method})", file=sys.stderr)
+            rows.append(
+                prediction_error(
+                    config.replace(discretisation=method),
+                    label,
+                    samples=args.samples,
+                    seed=scenario.seed,
+                    noise=args.noise,
+                )
+            )
+    _print_errors(rows, scenario.truth, args.samples)
+    if args.json is not None:
+        from dataclasses import asdict
+
+        from dualctrl_sim.results import write_atomic
+
+        payload = json.dumps([asdict(row) for row in rows], indent=2).encode()
+        write_atomic(args.json, lambda fh: fh.write(payload))
+
+
+def _print_errors(rows: list[Any], truth: str, samples: int) -> None:
+    header = (
+        f"{'configuration':<28} {'model':<6} {'dv rel med':>10} {'dv rel p95':>10} "
+        f"{'|dz| med':>9} {'pos10 med':>9} {'pos10 p95':>9} {'ang10 med':>9}"
+    )
+    print(f"linear model vs {truth} truth, {samples} sampled starts per row")
+    print(header)
+    for r in rows:
+        print(
+            f"{r.label:<28} {r.discretisation:<6} {r.velocity_change_rel_median:>10.4f} "
+            f"{r.velocity_change_rel_p95:>10.4f} {r.observation_abs_median:>9.4f} "
+            f"{r.position_10_median:>9.4f} {r.position_10_p95:>9.4f} {r.angle_10_median:>9.4f}"
+        )
 
 
 def _bench(args: argparse.Namespace) -> None:
@@ -210,11 +368,23 @@ def _bench(args: argparse.Namespace) -> None:
         write_atomic(args.json, lambda fh: fh.write(json.dumps(results, indent=2).encode()))
 
 
+def _load_mujoco() -> None:
+    """Import MuJoCo now, so that a broken GL setting (it reads MUJOCO_GL on import) is one
+    line, not a traceback from deep inside a command."""
+    try:
+        import mujoco  # noqa: F401
+    except Exception as exc:
+        setting = os.environ.get("MUJOCO_GL", "")
+        fail(f"cannot load MuJoCo with MUJOCO_GL={setting!r}: {type(exc).__name__}: {exc}")
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``dualctrl`` console script."""
     args = build_parser().parse_args(argv)
+    _load_mujoco()
     try:
-        {"run": _run, "bench": _bench}[args.command](args)
+        commands = {"run": _run, "render": _render, "model-error": _model_error, "bench": _bench}
+        commands[args.command](args)
     except ConfigError as exc:
         fail(str(exc))
     except KeyboardInterrupt:

@@ -1,0 +1,105 @@
+"""Episodes in the MuJoCo world: every planner runs against it, the command line reaches its
+knobs, and the model-error command reports the mismatch they make."""
+
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from test_cli import dualctrl
+
+from dualctrl_sim.episode import run_episode
+from dualctrl_sim.policies import build_policy
+from dualctrl_sim.scenario import Scenario
+
+PLANNERS = ["mpc", "mpc-oracle", "mpc-cautious", "qmdp", "mcts"]
+
+
+@pytest.mark.parametrize("planner", PLANNERS)
+def test_every_planner_runs_in_the_mujoco_world(planner):
+    s = Scenario(truth="mujoco", steps=4, tree_iterations=200)
+    result = run_episode(s, build_policy(planner, s))
+    assert np.all(np.isfinite(result.reward)) and np.all(np.isfinite(result.belief_mean))
+    # The states are the simulation's: they move, and the parameters stay in their bounds.
+    assert not np.allclose(result.true_hyperstate[0], result.true_hyperstate[-1])
+    assert result.true_hyperstate[:, 6:].min() >= s.param_lower_bound
+
+
+def test_the_oracle_brings_the_box_home_in_the_noise_free_mujoco_world():
+    s = Scenario(truth="mujoco", process_noise=0.0, steps=40)
+    result = run_episode(s, build_policy("mpc-oracle", s))
+    final = result.true_hyperstate[-1]
+    assert np.hypot(final[0], final[1]) < 0.05 and np.hypot(final[3], final[4]) < 0.05
+
+
+def test_run_takes_the_truth_and_knobs(tmp_path):
+    out = tmp_path / "run"
+    p = dualctrl(
+        *("run", "--truth", "mujoco", "--steps", "3", "--out", out, "--quiet"),
+        *("--knob", "push_only=1", "--knob", "actuator_lag=0.05"),
+    )
+    assert p.returncode == 0, p.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["truth"] == "mujoco"
+    scenario = summary["scenario"]
+    assert scenario["mujoco_push_only"] == 1.0 and scenario["mujoco_actuator_lag"] == 0.05
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--knob", "gravity=2"], "--knob: expected NAME=VALUE with NAME one of"),
+        (["--knob", "push_only=lots"], "--knob push_only: expected a number"),
+        (["--knob", "push_only=2"], "mujoco_push_only: must be in [0, 1]"),
+        (["--knob", "substeps=2.5"], "--knob substeps: expected an integer"),
+        (["--knob", "grip_timeconst=0.1"], "needs mujoco_pusher_mass > 0"),
+    ],
+)
+def test_bad_knobs_are_one_line_and_exit_2(tmp_path, args, message):
+    out = tmp_path / "run"
+    p = dualctrl("run", "--truth", "mujoco", "--steps", "2", "--out", out, *args)
+    assert p.returncode == 2
+    assert p.stderr.count("\n") == 1 and message in p.stderr, p.stderr
+    assert not out.exists()
+
+
+def test_a_bad_scene_is_one_line_and_exit_2(tmp_path):
+    cfg = tmp_path / "s.toml"
+    cfg.write_text(f'truth = "mujoco"\nmujoco_scene = "{tmp_path / "missing.xml"}"\n')
+    out = tmp_path / "run"
+    p = dualctrl("run", "--config", cfg, "--steps", "2", "--out", out)
+    assert p.returncode == 2 and p.stderr.count("\n") == 1, p.stderr
+    assert "mujoco_scene: no such file" in p.stderr
+    assert not out.exists()
+
+
+def test_model_error_reports_each_discretisation_and_the_knobs_mismatch(tmp_path):
+    report = tmp_path / "errors.json"
+    p = dualctrl(
+        *("model-error", "--samples", "30", "--knob", "coulomb_friction=0.3"),
+        *("--json", report),
+    )
+    assert p.returncode == 0, p.stderr
+    rows = json.loads(report.read_text())
+    assert [(r["label"], r["discretisation"]) for r in rows] == [
+        ("matched", "euler"),
+        ("matched", "zoh"),
+        ("coulomb_friction=0.3", "euler"),
+        ("coulomb_friction=0.3", "zoh"),
+    ]
+    matched, rubbed = rows[1], rows[3]
+    assert rubbed["position_10_median"] > 3 * matched["position_10_median"]
+    assert "matched" in p.stdout and "coulomb_friction=0.3" in p.stdout
+
+
+def test_a_broken_gl_setting_is_one_line_and_exit_2(tmp_path):
+    env = os.environ | {"MUJOCO_GL": "bogus"}
+    p = subprocess.run(
+        [sys.executable, "-m", "dualctrl_sim.cli", "run", "--out", str(tmp_path / "run")],
+        capture_output=True, text=True, env=env, timeout=120,
+    )  # fmt: skip
+    assert p.returncode == 2 and p.stderr.count("\n") == 1, p.stderr
+    assert "MUJOCO_GL='bogus'" in p.stderr
+    assert not (tmp_path / "run").exists()
