@@ -133,7 +133,8 @@ def build_parser() -> argparse.ArgumentParser:
     error.add_argument(
         "--severities",
         action="store_true",
-        help="also each knob alone at its mild, moderate and severe settings",
+        help="also each knob alone at its mild, moderate and severe settings "
+        "(drift_multiplier only with --noise)",
     )
     error.add_argument(
         "--samples", type=int, default=200, help="sampled starts per row (default: 200)"
@@ -311,11 +312,15 @@ def _model_error(args: argparse.Namespace) -> None:
         configurations.append((" ".join(args.knob), scenario))
     if args.severities:
         for name, knob in KNOBS.items():
+            if name == "drift_multiplier" and not args.noise:
+                continue  # it scales the process noise, which is off without --noise
             for value in knob.severity:
                 changes = {knob.field: int(value) if knob.field == "mujoco_substeps" else value}
-                if name == "grip_timeconst":
+                label = f"{name}={value:g}"
+                if name == "grip_timeconst":  # a grip needs a pusher body: the moderate one
                     changes["mujoco_pusher_mass"] = KNOBS["pusher_mass"].severity[1]
-                configurations.append((f"{name}={value:g}", matched.replace(**changes)))
+                    label += f" pusher_mass={changes['mujoco_pusher_mass']:g}"
+                configurations.append((label, matched.replace(**changes)))
     rows = []
     for i, (label, config) in enumerate(configurations):
         for method in ("euler", "zoh"):
@@ -329,7 +334,7 @@ def _model_error(args: argparse.Namespace) -> None:
                     noise=args.noise,
                 )
             )
-    _print_errors(rows, scenario.truth, args.samples)
+    _print_errors(rows, scenario.truth, args.samples, args.noise)
     if args.json is not None:
         from dataclasses import asdict
 
@@ -339,19 +344,25 @@ def _model_error(args: argparse.Namespace) -> None:
         write_atomic(args.json, lambda fh: fh.write(payload))
 
 
-def _print_errors(rows: list[Any], truth: str, samples: int) -> None:
+def _print_errors(rows: list[Any], truth: str, samples: int, noise: bool) -> None:
     header = (
-        f"{'configuration':<28} {'model':<6} {'dv rel med':>10} {'dv rel p95':>10} "
+        f"{'configuration':<36} {'model':<6} {'dv rel med':>10} {'dv rel p95':>10} "
         f"{'|dz| med':>9} {'pos10 med':>9} {'pos10 p95':>9} {'ang10 med':>9}"
     )
-    print(f"linear model vs {truth} truth, {samples} sampled starts per row")
+    print(
+        f"linear model vs {truth} truth, {samples} sampled starts per row, process noise "
+        f"{'on' if noise else 'off'}"
+    )
     print(header)
     for r in rows:
         print(
-            f"{r.label:<28} {r.discretisation:<6} {r.velocity_change_rel_median:>10.4f} "
+            f"{r.label:<36} {r.discretisation:<6} {r.velocity_change_rel_median:>10.4f} "
             f"{r.velocity_change_rel_p95:>10.4f} {r.observation_abs_median:>9.4f} "
             f"{r.position_10_median:>9.4f} {r.position_10_p95:>9.4f} {r.angle_10_median:>9.4f}"
         )
+    print("dv rel: one step, |dv_model - dv_truth| / |dv_truth| over (vx, vy, omega)")
+    print("|dz|: one step, the largest error of an observed channel")
+    print("pos10 (m), ang10 (rad): after 10 open-loop steps")
 
 
 def _bench(args: argparse.Namespace) -> None:

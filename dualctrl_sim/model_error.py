@@ -2,10 +2,10 @@
 open-loop prediction errors against a truth, from the same hyperstates under the same inputs.
 
 The model's prediction is the linear truth (the paper's model stepped with the scenario's
-discretisation) started from the same hyperstate. By default both run without process
-noise and drift, so what remains is the mismatch of the physics; ``noise=True`` keeps the
-scenario's drift and sensor noise (then the knobs ``drift_multiplier`` and ``sensor_noise``
-show, along with the noise itself).
+discretisation, noise-free) started from the same hyperstate. By default the truth runs
+without process noise and drift, so what remains in the state is the mismatch of the
+physics, and in the observation that plus the sensor knobs; ``noise=True`` keeps the
+scenario's process noise and drift (then ``drift_multiplier`` shows, along with the noise).
 """
 
 from __future__ import annotations
@@ -60,10 +60,10 @@ def prediction_error(
     seed: int = 0,
     noise: bool = False,
 ) -> PredictionError:
-    """The linear model's prediction errors against ``scenario.truth`` (noise off unless
-    ``noise``); ``label`` names the configuration in reports."""
+    """The linear model's prediction errors against ``scenario.truth`` (process noise off
+    unless ``noise``); ``label`` names the configuration in reports."""
     if not noise:
-        scenario = scenario.replace(process_noise=0.0, meas_noise=0.0)
+        scenario = scenario.replace(process_noise=0.0)
     model = make_truth(scenario.replace(truth="linear", process_noise=0.0, meas_noise=0.0))
     truth = make_truth(scenario)
     starts, inputs = sample_starts(scenario, samples, OPEN_LOOP_STEPS, np.random.default_rng(seed))

@@ -36,8 +36,9 @@ def main() -> None:
     for item in args.set:
         key, _, value = item.partition("=")
         overrides[key] = tomllib.loads(f"v = {value}")["v"]
+    truth = Scenario().replace(**overrides).truth
     print(f"process noise {args.process_noise}, lower bound {args.param_lower_bound}, "
-          f"seeds 0..{args.seeds - 1}, 50 steps, linear truth {overrides or ''}")  # fmt: skip
+          f"seeds 0..{args.seeds - 1}, 50 steps, {truth} truth {overrides or ''}")  # fmt: skip
     print(f"{'policy':<14}{'total reward':>22}{'median':>9}{'UKF diverged':>14}{'(params)':>10}"
           f"{'fallbacks':>11}{'|param err| median':>20}{'decision ms':>13}")  # fmt: skip
     for name in args.policies:

@@ -103,3 +103,20 @@ def test_a_broken_gl_setting_is_one_line_and_exit_2(tmp_path):
     assert p.returncode == 2 and p.stderr.count("\n") == 1, p.stderr
     assert "MUJOCO_GL='bogus'" in p.stderr
     assert not (tmp_path / "run").exists()
+
+
+def test_the_shipped_mismatch_config_runs_with_its_knobs():
+    from pathlib import Path
+
+    import mujoco
+
+    from dualctrl_sim.scenario import build_scenario, load_toml
+    from dualctrl_sim.truth.mujoco import MujocoTruth
+
+    config = Path(__file__).parents[1] / "configs" / "mujoco_mismatch.toml"
+    s = build_scenario(load_toml(config)).replace(steps=3)
+    assert (s.truth, s.discretisation) == ("mujoco", "zoh")
+    model = MujocoTruth(s).model
+    assert model.joint("box_z").type == mujoco.mjtJoint.mjJNT_SLIDE  # it rests on the floor
+    assert set(model.actuator_dyntype.tolist()) == {int(mujoco.mjtDyn.mjDYN_FILTEREXACT)}
+    assert np.all(np.isfinite(run_episode(s, build_policy("mpc", s)).reward))
