@@ -347,7 +347,7 @@ def _model_error(args: argparse.Namespace) -> None:
 def _print_errors(rows: list[Any], truth: str, samples: int, noise: bool) -> None:
     header = (
         f"{'configuration':<36} {'model':<6} {'dv rel med':>10} {'dv rel p95':>10} "
-        f"{'|dz| med':>9} {'pos10 med':>9} {'pos10 p95':>9} {'ang10 med':>9}"
+        f"{'|dz| med':>9} {'pos10 med':>9} {'pos10 p95':>9} {'ang10 med':>9} {'unstable':>8}"
     )
     print(
         f"linear model vs {truth} truth, {samples} sampled starts per row, process noise "
@@ -358,11 +358,13 @@ def _print_errors(rows: list[Any], truth: str, samples: int, noise: bool) -> Non
         print(
             f"{r.label:<36} {r.discretisation:<6} {r.velocity_change_rel_median:>10.4f} "
             f"{r.velocity_change_rel_p95:>10.4f} {r.observation_abs_median:>9.4f} "
-            f"{r.position_10_median:>9.4f} {r.position_10_p95:>9.4f} {r.angle_10_median:>9.4f}"
+            f"{r.position_10_median:>9.4f} {r.position_10_p95:>9.4f} {r.angle_10_median:>9.4f} "
+            f"{r.unstable:>8}"
         )
     print("dv rel: one step, |dv_model - dv_truth| / |dv_truth| over (vx, vy, omega)")
     print("|dz|: one step, the largest error of an observed channel")
     print("pos10 (m), ang10 (rad): after 10 open-loop steps")
+    print("unstable: starts where the world's integration blew up (left out of the rest)")
 
 
 def _bench(args: argparse.Namespace) -> None:

@@ -18,6 +18,8 @@ import numpy as np
 from dualctrl_sim.model import N_PARAM, N_STATE, OM, PX, PY, TH, VX, VY
 from dualctrl_sim.scenario import Scenario
 from dualctrl_sim.truth import make_truth
+from dualctrl_sim.truth.base import Truth
+from dualctrl_sim.truth.mujoco import UnstableSimulation
 
 VELOCITIES = [VX, VY, OM]
 OPEN_LOOP_STEPS = 10
@@ -36,6 +38,7 @@ class PredictionError:
     position_10_median: float  # 10 steps open loop: |p_model - p_truth| (m)
     position_10_p95: float
     angle_10_median: float  # 10 steps open loop: |theta_model - theta_truth| (rad)
+    unstable: int  # starts where the truth's integration blew up (left out of the above)
 
 
 def sample_starts(
@@ -68,21 +71,19 @@ def prediction_error(
     truth = make_truth(scenario)
     starts, inputs = sample_starts(scenario, samples, OPEN_LOOP_STEPS, np.random.default_rng(seed))
     dv_rel, z_err, pos_err, ang_err = [], [], [], []
+    unstable = 0
     for k, (start, sequence) in enumerate(zip(starts, inputs, strict=True)):
-        # The same stream for both: the truth's noise draws (if any) stay its own.
         model.reset(np.random.default_rng([seed, k, 0]), start)
         truth.reset(np.random.default_rng([seed, k, 1]), start)
-        for step, u in enumerate(sequence):
-            z_model, z_truth = model.step(u), truth.step(u)
-            if step == 0:
-                change_model = model.state()[VELOCITIES] - start[VELOCITIES]
-                change_truth = truth.state()[VELOCITIES] - start[VELOCITIES]
-                scale = max(float(np.linalg.norm(change_truth)), 1e-12)
-                dv_rel.append(float(np.linalg.norm(change_model - change_truth)) / scale)
-                z_err.append(float(np.max(np.abs(z_model - z_truth))))
-        end_model, end_truth = model.state(), truth.state()
-        pos_err.append(float(np.hypot(*(end_model[[PX, PY]] - end_truth[[PX, PY]]))))
-        ang_err.append(abs(float(end_model[TH] - end_truth[TH])))
+        try:
+            errors = _errors_from(start, sequence, model, truth)
+        except UnstableSimulation:
+            unstable += 1
+            continue
+        for values, error in zip((dv_rel, z_err, pos_err, ang_err), errors, strict=True):
+            values.append(error)
+    if not dv_rel:
+        raise UnstableSimulation(f"{label}: the simulation went unstable from every start")
     return PredictionError(
         label=label,
         discretisation=scenario.discretisation,
@@ -92,4 +93,23 @@ def prediction_error(
         position_10_median=float(np.median(pos_err)),
         position_10_p95=float(np.percentile(pos_err, 95)),
         angle_10_median=float(np.median(ang_err)),
+        unstable=unstable,
     )
+
+
+def _errors_from(
+    start: np.ndarray, sequence: np.ndarray, model: Truth, truth: Truth
+) -> tuple[float, float, float, float]:
+    """One start's errors: relative velocity change and largest observation error after the
+    first step, position and angle errors after the whole open-loop sequence."""
+    for step, u in enumerate(sequence):
+        z_model, z_truth = model.step(u), truth.step(u)
+        if step == 0:
+            change_model = model.state()[VELOCITIES] - start[VELOCITIES]
+            change_truth = truth.state()[VELOCITIES] - start[VELOCITIES]
+            scale = max(float(np.linalg.norm(change_truth)), 1e-12)
+            dv_rel = float(np.linalg.norm(change_model - change_truth)) / scale
+            z_err = float(np.max(np.abs(z_model - z_truth)))
+    end_model, end_truth = model.state(), truth.state()
+    position = float(np.hypot(*(end_model[[PX, PY]] - end_truth[[PX, PY]])))
+    return dv_rel, z_err, position, abs(float(end_model[TH] - end_truth[TH]))

@@ -8,6 +8,7 @@ import pytest
 from dualctrl_sim.model import OM, VX, VY, f_reference, h_reference
 from dualctrl_sim.scenario import ConfigError, Scenario
 from dualctrl_sim.truth import make_truth
+from dualctrl_sim.truth.mujoco import UnstableSimulation
 
 QUIET = {"truth": "mujoco", "process_noise": 0.0}
 START = np.array([1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.2, 0.8, 1.1, 0.9, 1.05])
@@ -223,3 +224,14 @@ def test_bad_scene_path_and_content_are_one_line_errors(tmp_path):
         make_truth(Scenario(truth="mujoco", mujoco_scene=str(other)))
     for error in (missing, invalid, incomplete):
         assert "\n" not in str(error.value)
+
+
+def test_a_blown_up_integration_stops_with_a_clear_error(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # MuJoCo's default would append to MUJOCO_LOG.TXT here
+    truth = make_truth(Scenario(**QUIET, mujoco_substeps=1))
+    fragile = np.array([1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 0.0625, 3.0, 0.0625, 0.1, 0.1])
+    truth.reset(np.random.default_rng(0), fragile)
+    with pytest.raises(UnstableSimulation, match="went unstable in control step"):
+        for _ in range(50):
+            truth.step(np.array([5.0, -5.0, 5.0]))
+    assert list(tmp_path.iterdir()) == []

@@ -10,7 +10,10 @@ with the input still applied, as the model's ``h(xi', u)``.
 
 from __future__ import annotations
 
+import contextlib
 import math
+import warnings
+from collections.abc import Iterator
 
 import mujoco
 import numpy as np
@@ -32,6 +35,32 @@ from dualctrl_sim.truth.mismatch import (
     PUSHER_BODY,
     apply_structural_knobs,
 )
+
+# The warnings by which MuJoCo says the simulation blew up (it then resets it silently).
+_UNSTABLE = (
+    mujoco.mjtWarning.mjWARN_BADQACC,
+    mujoco.mjtWarning.mjWARN_BADQVEL,
+    mujoco.mjtWarning.mjWARN_BADQPOS,
+)
+
+
+@contextlib.contextmanager
+def _mujoco_warnings() -> Iterator[list[str]]:
+    """Collect MuJoCo's warnings instead of letting it append them to MUJOCO_LOG.TXT in the
+    working folder (the truth reports them itself)."""
+    messages: list[str] = []
+    previous = mujoco.get_mju_user_warning()
+    mujoco.set_mju_user_warning(messages.append)
+    try:
+        yield messages
+    finally:
+        mujoco.set_mju_user_warning(previous)
+
+
+class UnstableSimulation(ConfigError):
+    """The integration blew up (too few substeps for the parameters, or a knob's stiffness):
+    MuJoCo would reset the state and carry on, so the episode stops here instead."""
+
 
 # Observation index -> (sensor name, component), in the model's OBS_NAMES order.
 _OBSERVED = (
@@ -87,6 +116,7 @@ class MujocoTruth:
         self._bias = scenario.mujoco_sensor_bias
         self._push_only = scenario.mujoco_push_only
         self._rng = np.random.default_rng(0)
+        self._steps = 0
         model = self.model
         self._box = model.body(BOX_BODY).id
         self._qpos = np.array([model.joint(n).qposadr[0] for n in BOX_JOINTS])
@@ -111,6 +141,7 @@ class MujocoTruth:
         """Start from the true hyperstate ``initial`` at rest in the scene (lagged inputs at
         zero); ``rng`` drives the drift and the sensor noise."""
         self._rng = rng
+        self._steps = 0
         mujoco.mj_resetData(self.model, self.data)
         self._write(np.asarray(initial, dtype=float))
         if self._pusher_joints is not None:
@@ -120,7 +151,10 @@ class MujocoTruth:
     def step(self, u: np.ndarray) -> np.ndarray:
         """Apply ``u`` for one control period; the sensors' view of the new state."""
         self.data.ctrl[:] = self._transmitted(np.asarray(u, dtype=float))
-        mujoco.mj_step(self.model, self.data, nstep=self._substeps)
+        self._steps += 1
+        with _mujoco_warnings() as messages:
+            mujoco.mj_step(self.model, self.data, nstep=self._substeps)
+        self._check_stable(messages)
         self._write(self._noise.perturb(self.state(), self._rng))
         mujoco.mj_forward(self.model, self.data)
         z = self.data.sensordata[self._observed] + self._bias
@@ -142,6 +176,18 @@ class MujocoTruth:
         return xi
 
     # -- helpers ---------------------------------------------------------------------------
+
+    def _check_stable(self, messages: list[str]) -> None:
+        """Raise UnstableSimulation if MuJoCo flagged a bad state during the last step; pass
+        its other warnings on as Python warnings."""
+        if any(self.data.warning[w].number for w in _UNSTABLE):
+            raise UnstableSimulation(
+                f"the MuJoCo simulation went unstable in control step {self._steps} "
+                f"({self._substeps} substeps of {self.model.opt.timestep * 1e3:.3g} ms); "
+                "raise mujoco_substeps or soften the knobs"
+            )
+        for message in messages:
+            warnings.warn(f"MuJoCo: {message}", RuntimeWarning, stacklevel=3)
 
     def _write(self, xi: np.ndarray) -> None:
         """Set the parameters (then MuJoCo's derived constants) and the state."""
