@@ -71,5 +71,7 @@ def test_propagate_mean_steps_the_mean_and_keeps_the_covariance():
     belief = prior_belief(s)
     u = np.array([1.0, -2.0, 0.5])
     nxt = problem.propagate_mean(belief, u)
-    np.testing.assert_array_equal(nxt.mean, f_reference(belief.mean, u, s.dt))
+    # The compiled step equals the plain-Python one to rounding (it multiplies by 1/m where
+    # the reference divides, and the compiler may fuse operations differently per build).
+    np.testing.assert_allclose(nxt.mean, f_reference(belief.mean, u, s.dt), rtol=1e-14, atol=1e-15)
     assert nxt.cov is belief.cov

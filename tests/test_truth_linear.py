@@ -1,21 +1,25 @@
 """The linear truth: the paper's model plus truncated process noise."""
 
 import numpy as np
+import pytest
 
-from dualctrl_sim.model import f_reference, h_reference
+from dualctrl_sim.model import f_reference, f_zoh_reference, h_reference
 from dualctrl_sim.scenario import Scenario
 from dualctrl_sim.truth import make_truth
 
 
-def test_noise_free_truth_is_the_model():
-    s = Scenario(process_noise=0.0)
+@pytest.mark.parametrize(
+    "discretisation, step, rtol", [("euler", f_reference, 1e-14), ("zoh", f_zoh_reference, 1e-13)]
+)
+def test_noise_free_truth_is_the_model(discretisation, step, rtol):
+    s = Scenario(process_noise=0.0, discretisation=discretisation)
     truth = make_truth(s)
     xi0 = s.draw_initial_hyperstate(np.random.default_rng(0))
     truth.reset(np.random.default_rng(1), xi0)
     u = np.array([1.0, -2.0, 0.3])
     z = truth.step(u)
-    expected = f_reference(xi0, u, s.dt)
-    np.testing.assert_allclose(truth.state(), expected, rtol=1e-14)
+    expected = step(xi0, u, s.dt)
+    np.testing.assert_allclose(truth.state(), expected, rtol=rtol)
     np.testing.assert_allclose(z, h_reference(expected, u), rtol=1e-13)
 
 

@@ -24,7 +24,13 @@ def random_problem(rng):
 
 
 @pytest.mark.parametrize(
-    "scenario", [Scenario(), Scenario(process_noise=0.03, filter_meas_noise=1e-3)]
+    "scenario",
+    [
+        Scenario(),
+        Scenario(process_noise=0.03, filter_meas_noise=1e-3),
+        Scenario(discretisation="zoh"),
+        Scenario(discretisation="zoh", filter_meas_noise=1e-3),
+    ],
 )
 def test_fast_path_equals_filterpy(scenario):
     fast, ref = scenario.make_ukf("fast"), scenario.make_ukf("filterpy")
