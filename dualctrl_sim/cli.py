@@ -129,7 +129,7 @@ def build_parser() -> argparse.ArgumentParser:
         "model-error",
         help="the linear model's one-step and 10-step prediction errors against a truth",
     )
-    _add_world_options(error, truth_default="mujoco")
+    _add_world_options(error, truth_default="mujoco", model=False)  # it reports both
     error.add_argument(
         "--severities",
         action="store_true",
@@ -152,8 +152,11 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _add_world_options(parser: argparse.ArgumentParser, truth_default: str = "linear") -> None:
-    """Options that choose the scenario and its world: config, truth, knobs, model."""
+def _add_world_options(
+    parser: argparse.ArgumentParser, truth_default: str = "linear", model: bool = True
+) -> None:
+    """Options that choose the scenario and its world: config, truth, knobs, and (unless
+    ``model`` is false) the model's discretisation."""
     parser.add_argument(
         "--config", type=Path, help="TOML file of scenario settings (CLI options override it)"
     )
@@ -167,12 +170,13 @@ def _add_world_options(parser: argparse.ArgumentParser, truth_default: str = "li
         metavar="NAME=VALUE",
         help="a MuJoCo mismatch knob (repeatable): " + ", ".join(KNOBS),
     )
-    parser.add_argument(
-        "--discretisation",
-        choices=["euler", "zoh"],
-        help="the model's step: the paper's Euler step or the exact zero-order hold "
-        "(default: euler)",
-    )
+    if model:
+        parser.add_argument(
+            "--discretisation",
+            choices=["euler", "zoh"],
+            help="the model's step: the paper's Euler step or the exact zero-order hold "
+            "(default: euler)",
+        )
     parser.add_argument("--seed", type=int, help="scenario seed (default: 0)")
 
 
@@ -202,6 +206,14 @@ def _scenario_from_args(args: argparse.Namespace) -> Scenario:
                 values.pop(key, None)
         values[field_name] = value
     return build_scenario(values)
+
+
+def _check_knobs_apply(knobs: list[str], scenario: Scenario) -> None:
+    """Fail on a MuJoCo-only knob given for another world, which would silently do nothing."""
+    for item in knobs:
+        name = item.partition("=")[0].strip().replace("-", "_")
+        if KNOBS[name].field.startswith("mujoco_") and scenario.truth != "mujoco":
+            fail(f"--knob {name} acts on the MuJoCo world only; add --truth mujoco")
 
 
 def _print_summary(summary: dict[str, Any], paths: dict[str, Path]) -> None:
@@ -241,6 +253,7 @@ def _run(args: argparse.Namespace) -> None:
     if args.episode < 0:
         fail(f"--episode must be non-negative, got {args.episode}")
     scenario = _scenario_from_args(args)
+    _check_knobs_apply(args.knob, scenario)
     try:
         tree_steps = parse_tree_steps(args.tree_steps, scenario.steps)
     except ValueError as exc:
@@ -305,6 +318,7 @@ def _model_error(args: argparse.Namespace) -> None:
     scenario = _scenario_from_args(args)
     if args.truth is None and not (args.config and "truth" in load_toml(args.config)):
         scenario = scenario.replace(truth="mujoco")
+    _check_knobs_apply(args.knob, scenario)
     defaults = Scenario().to_dict()
     matched = scenario.replace(**{knob.field: defaults[knob.field] for knob in KNOBS.values()})
     configurations = [("matched", matched)]

@@ -15,10 +15,10 @@ these equations (``DISCRETISATIONS``; the scenario picks one):
 
 - ``euler`` (default): the paper's explicit Euler step, ``p' = p + v dt``, ``v' = v + a dt``
   (same for the angle);
-- ``zoh``: the exact step under an input held over ``dt``. The translation is exact; the
-  torque coupling ``r(theta) x F`` is integrated along ``theta + omega t`` (the box turning at
-  its initial rate), so what it still neglects is the angular acceleration's effect on the
-  angle within the step.
+- ``zoh``: the step under an input held over ``dt``. The translation is exact; the torque
+  coupling ``r(theta) x F`` is integrated along ``theta + omega t`` (the box turning at a
+  constant rate) over each of ``ZOH_TURN_INTERVALS`` intervals, so what it still neglects is
+  the angular acceleration's effect on the angle within an interval.
 
 Every function exists twice: a plain-Python reference (``*_reference``) that reads like the
 equations, and a numba-compiled version used on the hot paths; the tests hold them equal.
@@ -48,6 +48,11 @@ OBS_NAMES = ("cx", "cy", "ptheta", "cvx", "cvy", "omega", "cax", "cay", "alpha")
 # Discretisations of the continuous physics; a name's index is the flag the kernels take.
 DISCRETISATIONS = ("euler", "zoh")
 EULER, ZOH = range(2)
+# The zoh step integrates the torque coupling along the turn at a constant rate over this
+# many intervals of the step. Against a fine RK4, the error on omega's change over 300
+# scenario-like cases (tests/test_discretisation.py) is, at the median / 95th percentile:
+# 1 interval 0.59% / 8.1%, 2: 0.15% / 2.0%, 3: 0.07% / 0.85%, 4: 0.04% / 0.47%.
+ZOH_TURN_INTERVALS = 4
 
 # Reward weights (positive numbers; the reward is minus the weighted L1 norm).
 REWARD_PRESETS: dict[str, tuple[float, float, float]] = {
@@ -133,13 +138,23 @@ def _held_input_integrals_reference(z: complex) -> tuple[complex, complex]:
 
 def f_zoh_reference(xi: np.ndarray, u: np.ndarray, dt: float) -> np.ndarray:
     """One zero-order-hold step of the hyperstate: the continuous physics integrated over
-    ``dt`` with ``u`` held (parameters unchanged; drift is noise).
+    ``dt`` with ``u`` held (parameters unchanged; drift is noise), as ``ZOH_TURN_INTERVALS``
+    intervals of ``_zoh_interval_reference`` (exact for the translation, so splitting it
+    changes only the rotation: each interval follows the turn at that interval's rate)."""
+    out = np.array(xi, dtype=float)
+    for _ in range(ZOH_TURN_INTERVALS):
+        out = _zoh_interval_reference(out, u, dt / ZOH_TURN_INTERVALS)
+    return out
+
+
+def _zoh_interval_reference(xi: np.ndarray, u: np.ndarray, dt: float) -> np.ndarray:
+    """The held-input step over one interval ``dt``.
 
     With ``k = mu_v / m`` the translation ``v(t) = v e^(-k t) + F / (m k) (1 - e^(-k t))`` is
     exact: ``v' = v e^(-k dt) + F/m dt phi1``, ``p' = p + v dt phi1 + F/m dt^2 phi2`` with
     ``phi1 = E1(-k dt)``, ``phi2 = E2(-k dt)``. The torque coupling is
     ``r(theta) x F = Re[(r_b x F + i r_b . F) e^(i theta)]``; it is integrated along
-    ``theta + omega t``, the angle's path without the step's own angular acceleration.
+    ``theta + omega t``, the angle's path without the interval's own angular acceleration.
     """
     m, mu, inertia = xi[M], xi[MU], xi[J]
     out = np.array(xi, dtype=float)
@@ -352,15 +367,23 @@ def f_zoh_trig_into(
         accel = u[k] * inv_m
         out[k] = xi[k] + xi[3 + k] * dt * phi1 + accel * dt * dt * phi2
         out[3 + k] = xi[3 + k] * decay + accel * dt * phi1
-    # r(theta) x F = cross cos(theta) - dot sin(theta), integrated along theta + omega t.
+    # r(theta) x F = cross cos(theta) - dot sin(theta), integrated along theta + omega t in
+    # each of ZOH_TURN_INTERVALS intervals (the translation above is exact in one).
     cross = xi[9] * u[1] - xi[10] * u[0]
     dot = xi[9] * u[0] + xi[10] * u[1]
-    c1, s1, c2, s2 = _turn_factors(xi[5] * dt)
-    mean_torque = u[2] + cross * (c * c1 - s * s1) - dot * (s * c1 + c * s1)
-    held_torque = 0.5 * u[2] + cross * (c * c2 - s * s2) - dot * (s * c2 + c * s2)
     inv_j = 1.0 / xi[8]
-    out[2] = xi[2] + xi[5] * dt + held_torque * dt * dt * inv_j
-    out[5] = xi[5] + mean_torque * dt * inv_j
+    h = dt / ZOH_TURN_INTERVALS
+    theta, omega = xi[2], xi[5]
+    for k in range(ZOH_TURN_INTERVALS):
+        if k > 0:
+            c, s = math.cos(theta), math.sin(theta)
+        c1, s1, c2, s2 = _turn_factors(omega * h)
+        mean_torque = u[2] + cross * (c * c1 - s * s1) - dot * (s * c1 + c * s1)
+        held_torque = 0.5 * u[2] + cross * (c * c2 - s * s2) - dot * (s * c2 + c * s2)
+        theta += omega * h + held_torque * h * h * inv_j
+        omega += mean_torque * h * inv_j
+    out[2] = theta
+    out[5] = omega
     for i in range(6, 11):
         out[i] = xi[i]
 

@@ -15,6 +15,7 @@ from dualctrl_sim.model import (
     OM,
     PX,
     PY,
+    RBX,
     VX,
     VY,
     ZOH,
@@ -100,12 +101,14 @@ def test_zoh_translation_is_exact(ode_errors):
 
 
 def test_zoh_rotation_error_is_the_turn_within_the_step(ode_errors):
-    """What remains is the angular acceleration's effect on the angle within the step. The
-    bounds are the measured figures plus about 15% (seed 0: median 0.59%, p95 8.1%; the p95
-    is set by light boxes: at J's floor 0.0625, alpha dt^2 / 2 is about 0.5 rad)."""
+    """What remains is the angular acceleration's effect on the angle within each of the
+    step's turn intervals: under 1% at the 95th percentile, the aim. The bounds are the
+    measured figures plus about 15% (seed 0: median 0.038%, p95 0.47%, max 2.4%; seeds 0-4:
+    p95 0.34-0.51%)."""
     omega = ode_errors["zoh"][:, 2]
-    assert np.median(omega) < 0.007
-    assert np.percentile(omega, 95) < 0.093
+    assert np.median(omega) < 0.00045
+    assert np.percentile(omega, 95) < 0.0055
+    assert np.max(omega) < 0.028
 
 
 def test_zoh_beats_euler(ode_errors):
@@ -153,8 +156,8 @@ def test_zoh_is_continuous_across_the_series_thresholds(x):
         np.testing.assert_allclose(sides[0], sides[1], rtol=1e-11, atol=1e-13)
 
 
-def test_zoh_without_turn_or_friction_is_constant_acceleration():
-    xi = np.array([0.3, -0.2, 0.4, 0.5, -1.0, 0.0, 1.3, 0.0, 0.8, 0.2, -0.3])
+def test_zoh_without_coupling_or_friction_is_constant_acceleration():
+    xi = np.array([0.3, -0.2, 0.4, 0.5, -1.0, 0.0, 1.3, 0.0, 0.8, 0.0, 0.0])  # r_b = 0
     u = np.array([1.0, -2.0, 0.5])
     accel = np.array(accelerations_reference(xi, u))
     for out in (f_zoh_reference(xi, u, DT), f_zoh_compiled(xi, u, DT)):
@@ -174,16 +177,24 @@ def test_step_compiled_selects_the_discretisation():
 
 
 def test_zoh_linearisation_matches_the_step():
-    """Exact on the translation; at omega = 0 the step's angle is frozen too, so all six."""
+    """Exact on the translation. The rotation freezes the angle in the torque coupling: exact
+    when there is no coupling (r_b = 0), and equal to first order when the box hardly turns
+    within the step (omega = 0 over a step of 1e-4 s)."""
     for xi, u in compile_cases(200, seed=4):
         a, b = linear_dynamics_zoh(xi, DT)
         linear, exact = a @ xi[:N_STATE] + b @ u, f_zoh_reference(xi, u, DT)
         np.testing.assert_allclose(linear[TRANSLATION], exact[TRANSLATION], atol=1e-12)
+        uncoupled = xi.copy()
+        uncoupled[RBX:] = 0.0
+        a, b = linear_dynamics_zoh(uncoupled, DT)
+        np.testing.assert_allclose(
+            a @ uncoupled[:N_STATE] + b @ u, f_zoh_reference(uncoupled, u, DT)[:N_STATE], atol=1e-12
+        )
         still = xi.copy()
         still[OM] = 0.0
-        np.testing.assert_allclose(
-            a @ still[:N_STATE] + b @ u, f_zoh_reference(still, u, DT)[:N_STATE], atol=1e-12
-        )
+        a, b = linear_dynamics_zoh(still, 1e-4)
+        linear, exact = a @ still[:N_STATE] + b @ u, f_zoh_reference(still, u, 1e-4)
+        np.testing.assert_allclose(linear[OM], exact[OM], rtol=1e-6, atol=1e-12)
 
 
 def test_the_zoh_filter_differs_from_the_euler_one():

@@ -47,19 +47,23 @@ def test_run_takes_the_truth_and_knobs(tmp_path):
     assert scenario["mujoco_push_only"] == 1.0 and scenario["mujoco_actuator_lag"] == 0.05
 
 
+MUJOCO = ["--truth", "mujoco"]
+
+
 @pytest.mark.parametrize(
     "args, message",
     [
-        (["--knob", "gravity=2"], "--knob: expected NAME=VALUE with NAME one of"),
-        (["--knob", "push_only=lots"], "--knob push_only: expected a number"),
-        (["--knob", "push_only=2"], "mujoco_push_only: must be in [0, 1]"),
-        (["--knob", "substeps=2.5"], "--knob substeps: expected an integer"),
-        (["--knob", "grip_timeconst=0.1"], "needs mujoco_pusher_mass > 0"),
+        ([*MUJOCO, "--knob", "gravity=2"], "--knob: expected NAME=VALUE with NAME one of"),
+        ([*MUJOCO, "--knob", "push_only=lots"], "--knob push_only: expected a number"),
+        ([*MUJOCO, "--knob", "push_only=2"], "mujoco_push_only: must be in [0, 1]"),
+        ([*MUJOCO, "--knob", "substeps=2.5"], "--knob substeps: expected an integer"),
+        ([*MUJOCO, "--knob", "grip_timeconst=0.1"], "needs mujoco_pusher_mass > 0"),
+        (["--truth", "linear", "--knob", "push_only=1"], "acts on the MuJoCo world only"),
     ],
 )
 def test_bad_knobs_are_one_line_and_exit_2(tmp_path, args, message):
     out = tmp_path / "run"
-    p = dualctrl("run", "--truth", "mujoco", "--steps", "2", "--out", out, *args)
+    p = dualctrl("run", "--steps", "2", "--out", out, *args)
     assert p.returncode == 2
     assert p.stderr.count("\n") == 1 and message in p.stderr, p.stderr
     assert not out.exists()
@@ -120,3 +124,54 @@ def test_the_shipped_mismatch_config_runs_with_its_knobs():
     assert model.joint("box_z").type == mujoco.mjtJoint.mjJNT_SLIDE  # it rests on the floor
     assert set(model.actuator_dyntype.tolist()) == {int(mujoco.mjtDyn.mjDYN_FILTEREXACT)}
     assert np.all(np.isfinite(run_episode(s, build_policy("mpc", s)).reward))
+
+
+def test_an_invalid_scene_file_is_one_line_and_exit_2(tmp_path):
+    scene = tmp_path / "broken.xml"
+    scene.write_text("<mujoco><worldbody><body>")
+    cfg = tmp_path / "s.toml"
+    cfg.write_text(f'truth = "mujoco"\nmujoco_scene = "{scene}"\n')
+    out = tmp_path / "run"
+    p = dualctrl("run", "--config", cfg, "--steps", "2", "--out", out)
+    assert p.returncode == 2 and p.stderr.count("\n") == 1, p.stderr
+    assert "invalid MJCF" in p.stderr
+    assert not out.exists()
+
+
+def test_video_without_any_gl_backend_is_one_line_exit_2_before_the_episode(tmp_path):
+    env = {k: v for k, v in os.environ.items() if k != "MUJOCO_GL"}
+    env |= {"__EGL_VENDOR_LIBRARY_FILENAMES": "/nonexistent"}  # EGL finds no driver
+    out, video = tmp_path / "run", tmp_path / "run" / "episode.mp4"
+    p = subprocess.run(
+        [sys.executable, "-m", "dualctrl_sim.cli", "run", "--truth", "mujoco", "--steps", "2",
+         "--out", str(out), "--video", str(video)],
+        capture_output=True, text=True, env=env, timeout=300,
+    )  # fmt: skip
+    from dualctrl_sim.render import _probe_backend
+
+    if _probe_backend("osmesa") is None:  # the fallback exists here: a notice, then a video
+        assert p.returncode == 0 and "rendering videos with osmesa" in p.stderr, p.stderr
+        assert video.stat().st_size > 0
+    else:
+        assert p.returncode == 2 and p.stderr.count("\n") == 1, p.stderr
+        assert "no working OpenGL backend" in p.stderr
+        assert not out.exists()
+
+
+def test_render_films_a_saved_mujoco_run(tmp_path):
+    import imageio.v3 as iio
+
+    out = tmp_path / "run"
+    assert (
+        dualctrl("run", "--truth", "mujoco", "--steps", "4", "--out", out, "--quiet").returncode
+        == 0
+    )
+    video = tmp_path / "top.mp4"
+    p = dualctrl(
+        "render", out, "--out", video, "--camera", "top", "--width", "320", "--height", "240"
+    )
+    assert p.returncode == 0, p.stderr
+    frames = iio.imread(video, plugin="FFMPEG")
+    assert frames.shape == (5, 240, 320, 3)
+    p = dualctrl("render", out, "--out", tmp_path / "x.mp4", "--camera", "nope")
+    assert p.returncode == 2 and "has no camera named 'nope'" in p.stderr
