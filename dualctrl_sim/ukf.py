@@ -45,9 +45,6 @@ PD_REPAIR_ABSOLUTE_FLOOR = 1e-12
 # The paper's divergence criterion: an eigen-rotated error beyond this many sigmas.
 DIVERGENCE_SIGMAS = 5.0
 BACKENDS = ("fast", "filterpy")
-# Reassociation lets the compiler vectorise the small reductions; NaN/inf semantics are kept
-# (the Cholesky test relies on them).
-_FAST = {"reassoc", "contract", "nsz"}
 
 
 @dataclass(frozen=True)
@@ -80,7 +77,7 @@ class UKFStep(NamedTuple):
 # ----------------------------------------------------------------------------------------
 
 
-@njit(cache=True, fastmath=_FAST, error_model="numpy")
+@njit(cache=True, error_model="numpy")
 def cholesky_lower_into(a: np.ndarray, out: np.ndarray) -> bool:
     """Lower Cholesky factor of ``a`` into ``out``; False when ``a`` is not positive definite."""
     n = a.shape[0]
@@ -129,7 +126,7 @@ def repair_to_spd(a: np.ndarray) -> None:
             a[j, i] = s
 
 
-@njit(cache=True, fastmath=_FAST, error_model="numpy")
+@njit(cache=True, error_model="numpy")
 def factor_or_repair(cov: np.ndarray, chol: np.ndarray) -> int:
     """Cholesky-factor ``cov`` into ``chol``, repairing ``cov`` first if needed; the repair
     count (0 or 1)."""
@@ -143,7 +140,7 @@ def factor_or_repair(cov: np.ndarray, chol: np.ndarray) -> int:
     return 1
 
 
-@njit(cache=True, fastmath=_FAST, error_model="numpy")
+@njit(cache=True, error_model="numpy")
 def finalise_belief(mean: np.ndarray, cov: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> int:
     """Truncate the parameter means, symmetrise and, if needed, repair ``cov`` (in place);
     returns the number of repairs (0 or 1)."""
@@ -158,7 +155,7 @@ def finalise_belief(mean: np.ndarray, cov: np.ndarray, lower: np.ndarray, upper:
     return factor_or_repair(cov, chol)
 
 
-@njit(cache=True, fastmath=_FAST, error_model="numpy")
+@njit(cache=True, error_model="numpy")
 def _sigma_points_into(
     mean: np.ndarray, chol: np.ndarray, gamma: float, sigmas: np.ndarray
 ) -> None:
@@ -172,7 +169,7 @@ def _sigma_points_into(
             sigmas[1 + n + i, k] = mean[k] - d
 
 
-@njit(cache=True, fastmath=_FAST, error_model="numpy")
+@njit(cache=True, error_model="numpy")
 def _weighted_mean(points: np.ndarray, w: np.ndarray) -> np.ndarray:
     out = np.zeros(points.shape[1])
     for i in range(points.shape[0]):
@@ -181,7 +178,7 @@ def _weighted_mean(points: np.ndarray, w: np.ndarray) -> np.ndarray:
     return out
 
 
-@njit(cache=True, fastmath=_FAST, error_model="numpy")
+@njit(cache=True, error_model="numpy")
 def _deviations_into(
     points: np.ndarray, centre: np.ndarray, w: np.ndarray, dev: np.ndarray, wdev: np.ndarray
 ) -> None:
@@ -193,7 +190,7 @@ def _deviations_into(
             wdev[k, i] = w[i] * d
 
 
-@njit(cache=True, fastmath=_FAST, error_model="numpy")
+@njit(cache=True, error_model="numpy")
 def _weighted_outer_into(
     wdev_a: np.ndarray, dev_b: np.ndarray, out: np.ndarray, symmetric: bool
 ) -> None:
@@ -209,7 +206,7 @@ def _weighted_outer_into(
                 out[b, a] = s
 
 
-@njit(cache=True, fastmath=_FAST, error_model="numpy")
+@njit(cache=True, error_model="numpy")
 def _map_sigma_points(
     sig: np.ndarray,
     u: np.ndarray,
@@ -248,7 +245,7 @@ def _map_sigma_points(
             f_trig_into(point, u, dt, c, s, out[i])
 
 
-@njit(cache=True, fastmath=_FAST, error_model="numpy")
+@njit(cache=True, error_model="numpy")
 def ukf_step(
     mean: np.ndarray,
     cov: np.ndarray,
