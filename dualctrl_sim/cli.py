@@ -308,8 +308,7 @@ def _render(args: argparse.Namespace) -> None:
 
 
 def _model_error(args: argparse.Namespace) -> None:
-    from dualctrl_sim.model_error import prediction_error
-    from dualctrl_sim.truth.knobs import KNOBS
+    from dualctrl_sim.model_error import mismatch_configurations, prediction_error
 
     if args.samples < 1:
         fail(f"--samples must be at least 1, got {args.samples}")
@@ -319,22 +318,8 @@ def _model_error(args: argparse.Namespace) -> None:
     if args.truth is None and not (args.config and "truth" in load_toml(args.config)):
         scenario = scenario.replace(truth="mujoco")
     _check_knobs_apply(args.knob, scenario)
-    defaults = Scenario().to_dict()
-    matched = scenario.replace(**{knob.field: defaults[knob.field] for knob in KNOBS.values()})
-    configurations = [("matched", matched)]
-    if args.knob:
-        configurations.append((" ".join(args.knob), scenario))
-    if args.severities:
-        for name, knob in KNOBS.items():
-            if name == "drift_multiplier" and not args.noise:
-                continue  # it scales the process noise, which is off without --noise
-            for value in knob.severity:
-                changes = {knob.field: int(value) if knob.field == "mujoco_substeps" else value}
-                label = f"{name}={value:g}"
-                if name == "grip_timeconst":  # a grip needs a pusher body: the moderate one
-                    changes["mujoco_pusher_mass"] = KNOBS["pusher_mass"].severity[1]
-                    label += f" pusher_mass={changes['mujoco_pusher_mass']:g}"
-                configurations.append((label, matched.replace(**changes)))
+    knobs = " ".join(args.knob) if args.knob else None
+    configurations = mismatch_configurations(scenario, knobs, args.severities, args.noise)
     rows = []
     for i, (label, config) in enumerate(configurations):
         for method in ("euler", "zoh"):

@@ -19,6 +19,7 @@ from dualctrl_sim.model import N_PARAM, N_STATE, OM, PX, PY, TH, VX, VY
 from dualctrl_sim.scenario import Scenario
 from dualctrl_sim.truth import make_truth
 from dualctrl_sim.truth.base import Truth
+from dualctrl_sim.truth.knobs import KNOBS
 from dualctrl_sim.truth.mujoco import UnstableSimulation
 
 VELOCITIES = [VX, VY, OM]
@@ -39,6 +40,33 @@ class PredictionError:
     position_10_p95: float
     angle_10_median: float  # 10 steps open loop: |theta_model - theta_truth| (rad)
     unstable: int  # starts where the truth's integration blew up (left out of the above)
+
+
+def mismatch_configurations(
+    scenario: Scenario, knobs: str | None, severities: bool, noise: bool
+) -> list[tuple[str, Scenario]]:
+    """The labelled worlds to measure: ``scenario`` with every knob off ("matched"), then
+    ``scenario`` itself if it has knobs (labelled ``knobs``), then with ``severities`` each
+    knob alone at its mild, moderate and severe values (a grip with the moderate pusher it
+    needs; ``drift_multiplier`` only with ``noise``, as it scales the process noise)."""
+    defaults = Scenario().to_dict()
+    matched = scenario.replace(**{knob.field: defaults[knob.field] for knob in KNOBS.values()})
+    out = [("matched", matched)]
+    if knobs:
+        out.append((knobs, scenario))
+    if not severities:
+        return out
+    for name, knob in KNOBS.items():
+        if name == "drift_multiplier" and not noise:
+            continue
+        for value in knob.severity:
+            changes = {knob.field: int(value) if knob.field == "mujoco_substeps" else value}
+            label = f"{name}={value:g}"
+            if name == "grip_timeconst":
+                changes["mujoco_pusher_mass"] = KNOBS["pusher_mass"].severity[1]
+                label += f" pusher_mass={changes['mujoco_pusher_mass']:g}"
+            out.append((label, matched.replace(**changes)))
+    return out
 
 
 def sample_starts(

@@ -175,3 +175,24 @@ def test_render_films_a_saved_mujoco_run(tmp_path):
     assert frames.shape == (5, 240, 320, 3)
     p = dualctrl("render", out, "--out", tmp_path / "x.mp4", "--camera", "nope")
     assert p.returncode == 2 and "has no camera named 'nope'" in p.stderr
+
+
+def test_severities_measure_each_knob_alone_at_three_settings():
+    from dualctrl_sim.model_error import mismatch_configurations
+    from dualctrl_sim.truth.knobs import KNOBS
+
+    s = Scenario(truth="mujoco", mujoco_push_only=1.0)
+    plain = mismatch_configurations(s, "push_only=1", severities=False, noise=False)
+    assert [label for label, _ in plain] == ["matched", "push_only=1"]
+    assert plain[0][1].mujoco_push_only == 0.0 and plain[1][1] == s
+    quiet = mismatch_configurations(s, None, severities=True, noise=False)
+    noisy = mismatch_configurations(s, None, severities=True, noise=True)
+    assert len(quiet) == 1 + 3 * (len(KNOBS) - 1) and len(noisy) == 1 + 3 * len(KNOBS)
+    for label, world in noisy[1:]:
+        name, value = label.split()[0].split("=")
+        assert getattr(world, KNOBS[name].field) == float(value)
+        others = [k for k in KNOBS.values() if k.field != KNOBS[name].field]
+        changed = [
+            k.field for k in others if getattr(world, k.field) != getattr(Scenario(), k.field)
+        ]
+        assert changed == (["mujoco_pusher_mass"] if name == "grip_timeconst" else [])
