@@ -69,13 +69,20 @@ def test_bad_knobs_are_one_line_and_exit_2(tmp_path, args, message):
     assert not out.exists()
 
 
-def test_a_bad_scene_is_one_line_and_exit_2(tmp_path):
+@pytest.mark.parametrize(
+    "content, message",
+    [(None, "mujoco_scene: no such file"), ("<mujoco><worldbody><body>", "invalid MJCF")],
+)
+def test_a_bad_scene_is_one_line_and_exit_2(tmp_path, content, message):
+    scene = tmp_path / "scene.xml"
+    if content is not None:
+        scene.write_text(content)
     cfg = tmp_path / "s.toml"
-    cfg.write_text(f'truth = "mujoco"\nmujoco_scene = "{tmp_path / "missing.xml"}"\n')
+    cfg.write_text(f'truth = "mujoco"\nmujoco_scene = "{scene}"\n')
     out = tmp_path / "run"
     p = dualctrl("run", "--config", cfg, "--steps", "2", "--out", out)
     assert p.returncode == 2 and p.stderr.count("\n") == 1, p.stderr
-    assert "mujoco_scene: no such file" in p.stderr
+    assert message in p.stderr
     assert not out.exists()
 
 
@@ -124,18 +131,6 @@ def test_the_shipped_mismatch_config_runs_with_its_knobs():
     assert model.joint("box_z").type == mujoco.mjtJoint.mjJNT_SLIDE  # it rests on the floor
     assert set(model.actuator_dyntype.tolist()) == {int(mujoco.mjtDyn.mjDYN_FILTEREXACT)}
     assert np.all(np.isfinite(run_episode(s, build_policy("mpc", s)).reward))
-
-
-def test_an_invalid_scene_file_is_one_line_and_exit_2(tmp_path):
-    scene = tmp_path / "broken.xml"
-    scene.write_text("<mujoco><worldbody><body>")
-    cfg = tmp_path / "s.toml"
-    cfg.write_text(f'truth = "mujoco"\nmujoco_scene = "{scene}"\n')
-    out = tmp_path / "run"
-    p = dualctrl("run", "--config", cfg, "--steps", "2", "--out", out)
-    assert p.returncode == 2 and p.stderr.count("\n") == 1, p.stderr
-    assert "invalid MJCF" in p.stderr
-    assert not out.exists()
 
 
 def test_video_without_any_gl_backend_is_one_line_exit_2_before_the_episode(tmp_path):
