@@ -193,9 +193,13 @@ def _add_video_options(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def _scenario_from_args(args: argparse.Namespace) -> Scenario:
-    """Defaults, then the --config file, then the command-line options and knobs."""
-    values: dict[str, Any] = load_toml(args.config) if args.config else {}
+def _scenario_from_args(
+    args: argparse.Namespace, defaults: dict[str, Any] | None = None
+) -> Scenario:
+    """The scenario's defaults, then the command's own ``defaults``, then the --config file,
+    then the command-line options and knobs."""
+    values: dict[str, Any] = dict(defaults or {})
+    values |= load_toml(args.config) if args.config else {}
     values |= parse_knobs(args.knob)
     for option, field_name in SCENARIO_OPTIONS.items():
         value = getattr(args, option, None)
@@ -314,9 +318,7 @@ def _model_error(args: argparse.Namespace) -> None:
         fail(f"--samples must be at least 1, got {args.samples}")
     if args.json is not None:
         _check_writable(args.json.parent)
-    scenario = _scenario_from_args(args)
-    if args.truth is None and not (args.config and "truth" in load_toml(args.config)):
-        scenario = scenario.replace(truth="mujoco")
+    scenario = _scenario_from_args(args, defaults={"truth": "mujoco"})
     _check_knobs_apply(args.knob, scenario)
     knobs = " ".join(args.knob) if args.knob else None
     configurations = mismatch_configurations(scenario, knobs, args.severities, args.noise)

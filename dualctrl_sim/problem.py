@@ -26,12 +26,7 @@ from dualctrl_sim.model import (
     step_compiled,
 )
 from dualctrl_sim.scenario import Scenario
-from dualctrl_sim.ukf import (
-    UKF,
-    cholesky_lower_into,
-    factor_or_repair,
-    ukf_step,
-)
+from dualctrl_sim.ukf import UKF, cholesky_lower_into, factor_or_repair, ukf_step
 from planners.base import GaussianBelief, LinearL1Model, TreeModel
 
 _DRAWS = 2 * N_HYPER + N_OBS  # normals per generative step: sample, process noise, sensor
