@@ -1,5 +1,6 @@
 """The ``dualctrl`` command line: ``run`` one episode, ``render`` its video, measure the
-``model-error`` against a world, ``bench`` the hot paths.
+``model-error`` against a world, ``sweep`` planners over conditions into a results store and
+``report`` on it, ``bench`` the hot paths.
 
 Errors a user can cause end with one line on stderr and exit code 2, and nothing written.
 """
@@ -14,6 +15,7 @@ import sys
 from pathlib import Path
 from typing import Any, NoReturn
 
+from dualctrl_sim.experiments import commands as experiment_commands
 from dualctrl_sim.scenario import ConfigError, Scenario, build_scenario, load_toml
 from dualctrl_sim.truth.knobs import KNOBS, parse_knobs
 
@@ -145,6 +147,8 @@ def build_parser() -> argparse.ArgumentParser:
         help="keep the scenario's process noise and drift (default: off, the physics alone)",
     )
     error.add_argument("--json", type=Path, help="also write the rows as JSON")
+
+    experiment_commands.add_parsers(sub)
 
     bench = sub.add_parser("bench", help="micro-benchmarks of the UKF, MPC and model")
     bench.add_argument("--json", type=Path, help="also write the results as a flat JSON object")
@@ -397,8 +401,15 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     _load_mujoco()
     try:
-        commands = {"run": _run, "render": _render, "model-error": _model_error, "bench": _bench}
-        commands[args.command](args)
+        commands = {
+            "run": _run,
+            "render": _render,
+            "model-error": _model_error,
+            "bench": _bench,
+            "sweep": experiment_commands.sweep_command,
+            "report": experiment_commands.report_command,
+        }
+        code = commands[args.command](args)
     except ConfigError as exc:
         fail(str(exc))
     except KeyboardInterrupt:
@@ -407,7 +418,7 @@ def main(argv: list[str] | None = None) -> int:
     except BrokenPipeError:  # e.g. piped into `head`: the reader has gone, nothing to report
         sys.stderr.close()
         return 0
-    return 0
+    return code or 0
 
 
 if __name__ == "__main__":

@@ -55,6 +55,13 @@ class EpisodeResult:
     planner_info: tuple[dict[str, Any], ...] = ()  # each decision's info (not serialised)
 
     @property
+    def out_of_bound_fraction(self) -> float:
+        """Share of the steps after which the true state's norm exceeds the scenario's
+        ``state_bound`` (the paper's "percent outside bounds")."""
+        norms = np.linalg.norm(self.true_hyperstate[1:, :N_STATE], axis=1)
+        return float(np.mean(norms > self.scenario.state_bound))
+
+    @property
     def param_abs_error(self) -> np.ndarray:
         """|true - estimated| of the 5 parameters at every step, shape (steps + 1, 5)."""
         return np.abs(self.true_hyperstate[:, N_STATE:] - self.belief_mean[:, N_STATE:])
@@ -75,6 +82,7 @@ class EpisodeResult:
             "final_speed": float(np.hypot(final[VX], final[VY])),
             "param_abs_error_final": dict(zip(PARAM_NAMES, err[-1].tolist(), strict=True)),
             "param_abs_error_mean": float(err.mean()),
+            "out_of_bound_fraction": self.out_of_bound_fraction,
             "ukf_diverged": bool(np.any(self.divergence_stat > DIVERGENCE_SIGMAS)),
             "ukf_divergence_stat_max": float(self.divergence_stat.max()),
             "ukf_param_diverged": bool(np.any(self.param_divergence_stat > DIVERGENCE_SIGMAS)),

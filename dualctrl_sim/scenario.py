@@ -69,6 +69,10 @@ class Scenario:
     # The truth's parameters drift this many times faster than the filter assumes (1: as
     # the filter assumes; a mismatch knob for either truth).
     truth_drift_multiplier: float = 1.0
+    # The desired bound on the norm of the true state (positions and velocities); an
+    # episode's out-of-bound fraction counts the steps beyond it (the paper's Table II
+    # compares 4, 5 and 6).
+    state_bound: float = 5.0
     filter_meas_noise: float = 1e-6  # the filter's R (authors' code: 1e-6)
     reward_position: float = REWARD_PRESETS["code"][0]
     reward_velocity: float = REWARD_PRESETS["code"][1]
@@ -309,7 +313,7 @@ def _validate(s: Scenario) -> None:
     # A zero mass or inertia makes the model singular, so the lower bound must be positive.
     for name in ("dt", "u_max", "param_prior_var", "filter_meas_noise", "ukf_alpha",
                  "cautious_noise_factor", "terminal_cov_trace", "friction_max",
-                 "param_lower_bound"):  # fmt: skip
+                 "param_lower_bound", "state_bound"):  # fmt: skip
         positive(name)
     for name in ("process_noise", "param_drift_factor", "belief_state_var",
                  "meas_noise", "truth_drift_multiplier", "mujoco_coulomb_friction",

@@ -1,23 +1,10 @@
 """The command line: outputs, user planners, and one-line errors with exit code 2."""
 
 import json
-import os
-import subprocess
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
-
-TESTS = Path(__file__).parent
-
-
-def dualctrl(*args, cwd=None):
-    env = os.environ | {"PYTHONPATH": str(TESTS)}
-    return subprocess.run(
-        [sys.executable, "-m", "dualctrl_sim.cli", *map(str, args)],
-        capture_output=True, text=True, env=env, cwd=cwd, timeout=300,
-    )  # fmt: skip
+from cli_helpers import dualctrl
 
 
 def test_run_writes_summary_and_arrays(tmp_path):

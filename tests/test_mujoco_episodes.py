@@ -8,7 +8,7 @@ import sys
 
 import numpy as np
 import pytest
-from test_cli import dualctrl
+from cli_helpers import dualctrl
 
 from dualctrl_sim.episode import run_episode
 from dualctrl_sim.policies import build_policy

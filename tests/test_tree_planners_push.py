@@ -4,7 +4,7 @@ settings, the command-line options, and determinism."""
 import json
 
 import numpy as np
-from test_cli import dualctrl
+from cli_helpers import dualctrl
 from test_record import column, read_back
 
 from dualctrl_sim.episode import run_episode

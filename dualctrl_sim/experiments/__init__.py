@@ -1,0 +1,1 @@
+"""The benchmark harness: sweep specs, the results store, executors, sweeps and reports."""

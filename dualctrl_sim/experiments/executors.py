@@ -1,0 +1,123 @@
+"""Executors: run sweep tasks somewhere and hand back each row as its episode finishes.
+
+``local`` is a process pool on this machine; ``ray`` sends the same tasks to a Ray cluster
+(or a local Ray instance). Either way each worker is a separate single-threaded process
+that compiles the kernels once and then runs task after task; results depend only on the
+task, never on the worker, so the executors are interchangeable.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import multiprocessing
+import os
+import signal
+import sys
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+from dualctrl_sim.experiments.spec import EpisodeTask
+from dualctrl_sim.scenario import ConfigError
+
+BACKENDS = ("local", "ray")
+
+# One thread per worker: the workers are the parallelism, and BLAS threads on top of them
+# would only contend for the same cores.
+SINGLE_THREADED = {
+    name: "1"
+    for name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS")
+}
+
+
+@dataclass(frozen=True)
+class TaskOutcome:
+    """What came back for one task: its row, or the error that stopped it."""
+
+    task: EpisodeTask
+    row: dict[str, Any] | None
+    error: str = ""
+
+
+def run_safely(task: EpisodeTask) -> TaskOutcome:
+    """Run one task in a worker; an unexpected exception comes back as text instead of
+    ending the sweep, so the other episodes still run and are stored."""
+    from dualctrl_sim.experiments.tasks import run_task
+
+    try:
+        return TaskOutcome(task, run_task(task))
+    except Exception as exc:
+        return TaskOutcome(task, None, f"{type(exc).__name__}: {exc}")
+
+
+def _worker_init(parent_pid: int) -> None:
+    """Leave Ctrl-C to the parent, and die with the parent even if it is killed outright
+    (``kill -9``), instead of living on as an orphan holding a core."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if sys.platform.startswith("linux"):
+        pr_set_pdeathsig = 1
+        ctypes.CDLL(None, use_errno=True).prctl(pr_set_pdeathsig, signal.SIGKILL)
+    if os.getppid() != parent_pid:  # the parent died before the line above
+        os._exit(1)
+
+
+def run_local(tasks: Sequence[EpisodeTask], workers: int) -> Iterator[TaskOutcome]:
+    """Run ``tasks`` on a pool of ``workers`` processes, yielding in order of completion."""
+    for name, value in SINGLE_THREADED.items():
+        os.environ.setdefault(name, value)
+    context = multiprocessing.get_context("spawn")  # no inherited locks or compiled state
+    pool = context.Pool(workers, initializer=_worker_init, initargs=(os.getpid(),))
+    try:
+        yield from pool.imap_unordered(run_safely, tasks, chunksize=1)
+        pool.close()
+    finally:
+        pool.terminate()  # on Ctrl-C or an error in the parent: stop the workers now
+        pool.join()
+
+
+def run_ray(
+    tasks: Sequence[EpisodeTask], workers: int, address: str | None
+) -> Iterator[TaskOutcome]:
+    """Run ``tasks`` on Ray: the cluster at ``address``, or a local instance of ``workers``
+    CPUs. Every machine of a cluster needs this package installed, as here."""
+    try:
+        import ray
+    except ImportError:
+        raise ConfigError(
+            "--backend ray needs Ray: pip install '.[ray]' (or pip install 'ray[default]')"
+        ) from None
+    options: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False}
+    if address:
+        options["address"] = address
+    else:
+        options["num_cpus"] = workers
+    try:
+        ray.init(runtime_env={"env_vars": SINGLE_THREADED}, configure_logging=False, **options)
+    except ConnectionError as exc:
+        raise ConfigError(f"cannot reach the Ray cluster at {address!r}: {exc}") from None
+    pending: list[Any] = []
+    try:
+        remote = ray.remote(num_cpus=1, max_retries=0)(run_safely)
+        pending = [remote.remote(task) for task in tasks]
+        while pending:
+            done, pending = ray.wait(pending, num_returns=1)
+            yield ray.get(done[0])
+    finally:
+        for ref in pending:
+            ray.cancel(ref, force=True)
+        ray.shutdown()
+
+
+def run_tasks(
+    tasks: Sequence[EpisodeTask], workers: int, backend: str = "local", address: str | None = None
+) -> Iterator[TaskOutcome]:
+    """Run ``tasks`` with the named backend."""
+    if workers < 1:
+        raise ConfigError(f"--workers must be at least 1, got {workers}")
+    if backend not in BACKENDS:
+        raise ConfigError(f"--backend: expected one of {list(BACKENDS)}, got {backend!r}")
+    if address and backend != "ray":
+        raise ConfigError("--address names a Ray cluster; add --backend ray")
+    if backend == "ray":
+        return run_ray(tasks, workers, address)
+    return run_local(tasks, workers)

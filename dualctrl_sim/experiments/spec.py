@@ -1,0 +1,252 @@
+"""Sweep specifications: planners x conditions x trials, read from TOML and validated
+before any work, and the tasks (one per episode) they expand to.
+
+A spec file has four tables::
+
+    [sweep]       name, seed, trials, planners; optional description, paper_figure,
+                  time_domain (the condition of the time-domain plot)
+    [scenario]    the base scenario: any scenario field, and ``config = "file.toml"``
+                  (relative to the spec) to start from a scenario file
+    [grid]        scenario field -> list of values; every combination is a condition
+    [[conditions]] explicit conditions: an optional ``name`` and any scenario fields
+
+Each episode's seed derives from (sweep seed, condition name, trial) only, so a result does
+not depend on the planner, on the worker that ran it or on the order of the tasks, and every
+planner of a condition faces the same worlds (common random numbers).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import itertools
+import json
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from dualctrl_sim.scenario import ConfigError, Scenario, build_scenario, load_toml
+
+SWEEP_KEYS = {"name", "seed", "trials", "planners", "description", "paper_figure", "time_domain"}
+TABLES = {"sweep", "scenario", "grid", "conditions"}
+PAPER_FIGURES = ("noise", "lower_bound")
+
+
+@dataclass(frozen=True)
+class Condition:
+    """One setting of the world and planners: its name, the fields it sets over the base
+    scenario, and the resulting scenario (whose ``seed`` each task replaces)."""
+
+    name: str
+    overrides: dict[str, Any]
+    scenario: Scenario
+
+
+@dataclass(frozen=True)
+class EpisodeTask:
+    """One episode of a sweep, picklable so that any executor can run it."""
+
+    spec_hash: str
+    planner: str
+    condition: str
+    trial: int
+    seed: int
+    scenario: Scenario
+
+    @property
+    def key(self) -> tuple[str, str, str, int]:
+        """The identity of the episode in the results store."""
+        return (self.spec_hash, self.planner, self.condition, self.trial)
+
+
+@dataclass(frozen=True)
+class SweepSpec:
+    """A validated sweep. ``spec_hash`` identifies what decides each episode's result (the
+    seed and every condition's scenario), not the planners or the trial count: adding
+    planners or trials to a spec extends its sweep and keeps what was run."""
+
+    name: str
+    seed: int
+    trials: int
+    planners: tuple[str, ...]
+    conditions: tuple[Condition, ...]
+    source: str
+    description: str = ""
+    paper_figure: str = ""
+    time_domain: str = ""
+
+    @property
+    def spec_hash(self) -> str:
+        """A short hash of the seed and the conditions' full scenarios."""
+        content = {
+            "seed": self.seed,
+            "conditions": [[c.name, c.scenario.to_dict()] for c in self.conditions],
+        }
+        text = json.dumps(content, sort_keys=True, default=str)
+        return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+    def tasks(self) -> list[EpisodeTask]:
+        """Every episode of the sweep, condition by condition, trial by trial."""
+        digest = self.spec_hash
+        out = []
+        for condition in self.conditions:
+            for trial in range(self.trials):
+                seed = episode_seed(self.seed, condition.name, trial)
+                scenario = condition.scenario.replace(seed=seed)
+                for planner in self.planners:
+                    out.append(EpisodeTask(digest, planner, condition.name, trial, seed, scenario))
+        return out
+
+
+def episode_seed(sweep_seed: int, condition: str, trial: int) -> int:
+    """The scenario seed of one (condition, trial): a 63-bit integer drawn from a
+    ``SeedSequence`` of the sweep seed, a hash of the condition's name and the trial."""
+    name_key = int.from_bytes(hashlib.sha256(condition.encode()).digest()[:8], "little")
+    state = np.random.SeedSequence([sweep_seed, name_key, trial]).generate_state(1, np.uint64)
+    return int(state[0] >> np.uint64(1))
+
+
+def load_spec(path: str | Path) -> SweepSpec:
+    """Read and validate a sweep spec; every error is one ConfigError line naming the file."""
+    path = Path(path)
+    try:
+        with path.open("rb") as fh:
+            data = tomllib.load(fh)
+    except FileNotFoundError:
+        raise ConfigError(f"sweep spec not found: {path}") from None
+    except IsADirectoryError:
+        raise ConfigError(f"sweep spec is a folder, not a file: {path}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: invalid TOML: {exc}") from None
+    try:
+        return _parse(data, path)
+    except ConfigError as exc:
+        raise ConfigError(f"{path}: {exc}") from None
+
+
+def _parse(data: dict[str, Any], path: Path) -> SweepSpec:
+    unknown = sorted(set(data) - TABLES)
+    if unknown:
+        raise ConfigError(f"unknown table or key {unknown[0]!r} (expected {sorted(TABLES)})")
+    sweep = _table(data, "sweep")
+    extra = sorted(set(sweep) - SWEEP_KEYS)
+    if extra:
+        raise ConfigError(f"[sweep]: unknown key {extra[0]!r} (known: {sorted(SWEEP_KEYS)})")
+    name = _string(sweep, "name", required=True)
+    seed = _integer(sweep, "seed", minimum=0)
+    trials = _integer(sweep, "trials", minimum=1)
+    planners = _planners(sweep.get("planners"))
+    paper_figure = _string(sweep, "paper_figure")
+    if paper_figure and paper_figure not in PAPER_FIGURES:
+        raise ConfigError(
+            f"[sweep] paper_figure: expected one of {list(PAPER_FIGURES)}, got {paper_figure!r}"
+        )
+    base = _base_scenario(_table(data, "scenario"), path)
+    conditions = _conditions(base, _table(data, "grid"), data.get("conditions", []))
+    time_domain = _string(sweep, "time_domain")
+    names = [c.name for c in conditions]
+    if time_domain and time_domain not in names:
+        raise ConfigError(f"[sweep] time_domain: no condition named {time_domain!r} in {names}")
+    return SweepSpec(
+        name=name,
+        seed=seed,
+        trials=trials,
+        planners=planners,
+        conditions=tuple(conditions),
+        source=path.read_text(),
+        description=_string(sweep, "description"),
+        paper_figure=paper_figure,
+        time_domain=time_domain,
+    )
+
+
+def _table(data: dict[str, Any], name: str) -> dict[str, Any]:
+    value = data.get(name, {})
+    if not isinstance(value, dict):
+        raise ConfigError(f"[{name}] must be a table")
+    return value
+
+
+def _string(table: dict[str, Any], key: str, required: bool = False) -> str:
+    value = table.get(key, "")
+    if not isinstance(value, str) or (required and not value):
+        raise ConfigError(f"[sweep] {key}: expected a non-empty string, got {value!r}")
+    return value
+
+
+def _integer(table: dict[str, Any], key: str, minimum: int) -> int:
+    if key not in table:
+        raise ConfigError(f"[sweep] {key}: missing")
+    value = table[key]
+    if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+        raise ConfigError(f"[sweep] {key}: expected an integer >= {minimum}, got {value!r}")
+    return value
+
+
+def _planners(value: Any) -> tuple[str, ...]:
+    from dualctrl_sim.policies import POLICIES
+
+    if not isinstance(value, list) or not value or not all(isinstance(v, str) for v in value):
+        raise ConfigError(f"[sweep] planners: expected a non-empty list of names, got {value!r}")
+    if len(set(value)) != len(value):
+        raise ConfigError(f"[sweep] planners: listed twice in {value}")
+    for name in value:
+        if name not in POLICIES and ":" not in name:
+            raise ConfigError(
+                f"[sweep] planners: unknown planner {name!r}; choose from {sorted(POLICIES)} "
+                "or give package.module:ClassName"
+            )
+    return tuple(value)
+
+
+def _base_scenario(table: dict[str, Any], path: Path) -> dict[str, Any]:
+    values = dict(table)
+    if "seed" in values:
+        raise ConfigError("[scenario] seed: each episode's seed is derived; set [sweep] seed")
+    config = values.pop("config", None)
+    if config is not None:
+        if not isinstance(config, str):
+            raise ConfigError(f"[scenario] config: expected a file name, got {config!r}")
+        values = load_toml(path.parent / config) | values
+    build_scenario(values)  # validates the base on its own, so its errors name no condition
+    return values
+
+
+def _conditions(base: dict[str, Any], grid: dict[str, Any], explicit: Any) -> list[Condition]:
+    overrides: list[tuple[str, dict[str, Any]]] = []
+    for key, values in grid.items():
+        if not isinstance(values, list) or not values:
+            raise ConfigError(f"[grid] {key}: expected a non-empty list of values")
+    if grid:
+        keys = list(grid)
+        for combo in itertools.product(*(grid[k] for k in keys)):
+            fields = dict(zip(keys, combo, strict=True))
+            overrides.append((",".join(f"{k}={v}" for k, v in fields.items()), fields))
+    if not isinstance(explicit, list) or not all(isinstance(c, dict) for c in explicit):
+        raise ConfigError("[[conditions]] must be an array of tables")
+    for index, entry in enumerate(explicit):
+        fields = dict(entry)
+        name = fields.pop("name", None)
+        if name is None:
+            name = ",".join(f"{k}={v}" for k, v in fields.items()) or f"condition{index}"
+        if not isinstance(name, str) or not name:
+            raise ConfigError(f"[[conditions]] #{index + 1}: name must be a non-empty string")
+        overrides.append((name, fields))
+    if not overrides:
+        overrides.append(("base", {}))
+    names = [name for name, _ in overrides]
+    repeated = sorted({n for n in names if names.count(n) > 1})
+    if repeated:
+        raise ConfigError(f"condition {repeated[0]!r} is defined twice")
+    conditions = []
+    for name, fields in overrides:
+        if "seed" in fields:
+            raise ConfigError(f"condition {name!r}: seed is derived per episode; remove it")
+        try:
+            scenario = build_scenario(base | fields)
+        except ConfigError as exc:
+            raise ConfigError(f"condition {name!r}: {exc}") from None
+        conditions.append(Condition(name, fields, scenario))
+    return conditions

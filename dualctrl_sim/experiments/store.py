@@ -1,0 +1,235 @@
+"""The results store: one SQLite file (stdlib) holding the sweeps' specs, their conditions
+and one row per finished episode, each committed as it arrives.
+
+An episode's identity is (spec hash, planner, condition, trial) and is the table's primary
+key, so a resumed or concurrent sweep can never store an episode twice. Per-step arrays are
+kept as raw little-endian blobs (``rewards`` float64, ``param_abs_error`` float32 of shape
+(steps + 1, 5), ``decision_ms`` float32): compact, and read back with one ``frombuffer``.
+"""
+
+from __future__ import annotations
+
+import json
+import sqlite3
+from collections.abc import Iterable
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from dualctrl_sim.experiments.spec import SweepSpec
+from dualctrl_sim.model import N_PARAM
+from dualctrl_sim.scenario import ConfigError
+
+SCHEMA_VERSION = 1
+
+SCHEMA = """
+CREATE TABLE IF NOT EXISTS specs (
+    spec_hash TEXT PRIMARY KEY,
+    name TEXT NOT NULL,
+    description TEXT NOT NULL,
+    paper_figure TEXT NOT NULL,
+    time_domain TEXT NOT NULL,
+    seed INTEGER NOT NULL,
+    trials INTEGER NOT NULL,
+    planners TEXT NOT NULL,            -- JSON list
+    source TEXT NOT NULL,              -- the spec file's text
+    registered_at TEXT NOT NULL
+);
+CREATE TABLE IF NOT EXISTS conditions (
+    spec_hash TEXT NOT NULL REFERENCES specs(spec_hash),
+    name TEXT NOT NULL,
+    position INTEGER NOT NULL,
+    overrides TEXT NOT NULL,           -- JSON: the fields the condition sets
+    scenario TEXT NOT NULL,            -- JSON: the condition's whole scenario
+    PRIMARY KEY (spec_hash, name)
+);
+CREATE TABLE IF NOT EXISTS episodes (
+    spec_hash TEXT NOT NULL,
+    planner TEXT NOT NULL,
+    condition TEXT NOT NULL,
+    trial INTEGER NOT NULL,
+    seed INTEGER NOT NULL,
+    status TEXT NOT NULL,              -- ok | unstable (the simulation blew up)
+    error TEXT NOT NULL,
+    steps INTEGER NOT NULL,
+    total_reward REAL,
+    rewards BLOB,
+    param_abs_error BLOB,
+    param_abs_error_mean REAL,
+    decision_ms BLOB,
+    decision_ms_median REAL,
+    decision_ms_mean REAL,
+    decision_ms_p95 REAL,
+    decision_ms_max REAL,
+    ukf_diverged INTEGER,
+    ukf_param_diverged INTEGER,
+    out_of_bound_fraction REAL,
+    final_position_error REAL,
+    planner_fallbacks INTEGER,
+    ukf_repairs INTEGER,
+    wall_s REAL NOT NULL,
+    versions TEXT NOT NULL,            -- JSON: package versions of the run
+    finished_at TEXT NOT NULL,
+    PRIMARY KEY (spec_hash, planner, condition, trial)
+);
+"""
+
+ARRAY_TYPES = {"rewards": "<f8", "param_abs_error": "<f4", "decision_ms": "<f4"}
+
+
+def encode_array(name: str, values: np.ndarray) -> bytes:
+    """A per-step array as the blob its column holds."""
+    return np.ascontiguousarray(values, dtype=ARRAY_TYPES[name]).tobytes()
+
+
+def decode_array(name: str, blob: bytes | None) -> np.ndarray:
+    """The array a blob column holds (``param_abs_error`` as rows of the 5 parameters)."""
+    if blob is None:
+        return np.empty(0)
+    values = np.frombuffer(blob, dtype=ARRAY_TYPES[name])
+    return values.reshape(-1, N_PARAM) if name == "param_abs_error" else values
+
+
+class ResultsStore:
+    """An open results store; creates the file and its tables on first use."""
+
+    def __init__(self, path: str | Path, create: bool = True) -> None:
+        self.path = Path(path)
+        if not create and not self.path.is_file():
+            raise ConfigError(f"results store not found: {self.path}")
+        if create and not self.path.parent.is_dir():
+            raise ConfigError(f"cannot create {self.path}: {self.path.parent} is not a folder")
+        try:
+            self._db = sqlite3.connect(self.path, timeout=60)
+            self._db.execute("PRAGMA journal_mode=WAL")  # readers never block the writer
+            self._db.execute("PRAGMA synchronous=NORMAL")  # durable against a killed process
+            version = self._db.execute("PRAGMA user_version").fetchone()[0]
+            if version not in (0, SCHEMA_VERSION):
+                raise ConfigError(
+                    f"{self.path}: results store of schema {version}, this dualctrl reads "
+                    f"{SCHEMA_VERSION}"
+                )
+            if version == 0 and create:
+                self._db.executescript(SCHEMA)
+                self._db.execute(f"PRAGMA user_version={SCHEMA_VERSION}")
+                self._db.commit()
+            elif version == 0:
+                raise ConfigError(f"{self.path}: not a dualctrl results store")
+        except sqlite3.DatabaseError as exc:
+            raise ConfigError(f"{self.path}: not a usable results store ({exc})") from None
+
+    def close(self) -> None:
+        """Close the file (every episode is already committed)."""
+        self._db.close()
+
+    def __enter__(self) -> ResultsStore:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # -- writing ---------------------------------------------------------------------------
+
+    def register(self, spec: SweepSpec) -> None:
+        """Record a spec and its conditions (again: its latest planners and trial count)."""
+        now = datetime.now(UTC).isoformat(timespec="seconds")
+        with self._db:
+            self._db.execute(
+                "INSERT INTO specs VALUES (?,?,?,?,?,?,?,?,?,?) ON CONFLICT(spec_hash) DO UPDATE "
+                "SET name=excluded.name, description=excluded.description, "
+                "paper_figure=excluded.paper_figure, time_domain=excluded.time_domain, "
+                "trials=excluded.trials, planners=excluded.planners, source=excluded.source",
+                (
+                    spec.spec_hash,
+                    spec.name,
+                    spec.description,
+                    spec.paper_figure,
+                    spec.time_domain,
+                    spec.seed,
+                    spec.trials,
+                    json.dumps(list(spec.planners)),
+                    spec.source,
+                    now,
+                ),
+            )
+            self._db.executemany(
+                "INSERT OR IGNORE INTO conditions VALUES (?,?,?,?,?)",
+                [
+                    (
+                        spec.spec_hash,
+                        c.name,
+                        i,
+                        json.dumps(c.overrides),
+                        json.dumps(c.scenario.to_dict(), default=str),
+                    )
+                    for i, c in enumerate(spec.conditions)
+                ],
+            )
+
+    def add_episode(self, row: dict[str, Any]) -> bool:
+        """Store one finished episode and commit it; False if it was already stored."""
+        columns = ", ".join(row)
+        marks = ", ".join("?" * len(row))
+        with self._db:
+            cursor = self._db.execute(
+                f"INSERT OR IGNORE INTO episodes ({columns}) VALUES ({marks})", tuple(row.values())
+            )
+        return cursor.rowcount == 1
+
+    # -- reading ---------------------------------------------------------------------------
+
+    def done(self, spec_hash: str) -> set[tuple[str, str, int]]:
+        """(planner, condition, trial) of every stored episode of a spec."""
+        rows = self._db.execute(
+            "SELECT planner, condition, trial FROM episodes WHERE spec_hash = ?", (spec_hash,)
+        )
+        return {(p, c, t) for p, c, t in rows}
+
+    def specs(self) -> list[dict[str, Any]]:
+        """Every registered spec, in the order it was first registered, with its conditions
+        (name, overrides, scenario) in the spec's order."""
+        out = []
+        for row in self._query("SELECT * FROM specs ORDER BY rowid"):
+            row["planners"] = json.loads(row["planners"])
+            conditions = self._query(
+                "SELECT name, overrides, scenario FROM conditions WHERE spec_hash = ? "
+                "ORDER BY position",
+                (row["spec_hash"],),
+            )
+            row["conditions"] = [
+                {
+                    "name": c["name"],
+                    "overrides": json.loads(c["overrides"]),
+                    "scenario": json.loads(c["scenario"]),
+                }
+                for c in conditions
+            ]
+            out.append(row)
+        return out
+
+    def episodes(
+        self, spec_hash: str | None = None, columns: Iterable[str] | None = None
+    ) -> list[dict[str, Any]]:
+        """Stored episodes as dicts (blob columns decoded to arrays), in a stable order."""
+        selected = ", ".join(columns) if columns else "*"
+        where, params = ("WHERE spec_hash = ?", (spec_hash,)) if spec_hash else ("", ())
+        rows = self._query(
+            f"SELECT {selected} FROM episodes {where} "
+            "ORDER BY spec_hash, condition, planner, trial",
+            params,
+        )
+        for row in rows:
+            for name in ARRAY_TYPES.keys() & row.keys():
+                row[name] = decode_array(name, row[name])
+        return rows
+
+    def count(self) -> int:
+        """The number of stored episodes."""
+        return self._db.execute("SELECT COUNT(*) FROM episodes").fetchone()[0]
+
+    def _query(self, sql: str, params: tuple = ()) -> list[dict[str, Any]]:
+        cursor = self._db.execute(sql, params)
+        names = [d[0] for d in cursor.description]
+        return [dict(zip(names, values, strict=True)) for values in cursor]

@@ -1,0 +1,67 @@
+"""A sweep: the spec's episodes not yet in the store, run by an executor and stored one by
+one as they finish, with a progress bar (episodes done, rate, ETA) on stderr."""
+
+from __future__ import annotations
+
+import sys
+from dataclasses import dataclass, field
+
+from tqdm import tqdm
+
+from dualctrl_sim.experiments.executors import run_tasks
+from dualctrl_sim.experiments.spec import SweepSpec
+from dualctrl_sim.experiments.store import ResultsStore
+
+
+@dataclass
+class SweepOutcome:
+    """What a sweep did: episodes in the spec, already stored before it, stored by it
+    (unstable ones counted apart), and the tasks that failed with an error (not stored, so
+    the next run retries them)."""
+
+    total: int
+    already: int
+    stored: int = 0
+    unstable: int = 0
+    failures: list[str] = field(default_factory=list)
+
+
+def run_sweep(
+    spec: SweepSpec,
+    store: ResultsStore,
+    workers: int = 1,
+    backend: str = "local",
+    address: str | None = None,
+    progress: bool = True,
+) -> SweepOutcome:
+    """Run every episode of ``spec`` missing from ``store``, storing each as it finishes."""
+    store.register(spec)
+    tasks = spec.tasks()
+    done = store.done(spec.spec_hash)
+    missing = [t for t in tasks if t.key[1:] not in done]
+    outcome = SweepOutcome(total=len(tasks), already=len(tasks) - len(missing))
+    if not missing:
+        return outcome
+    results = run_tasks(missing, workers, backend, address)
+    with tqdm(
+        total=len(tasks),
+        initial=outcome.already,
+        unit="ep",
+        desc=spec.name,
+        disable=not progress,
+        file=sys.stderr,
+        mininterval=0.5 if sys.stderr.isatty() else 10.0,
+        dynamic_ncols=True,
+    ) as bar:
+        for result in results:
+            if result.row is None:
+                task = result.task
+                outcome.failures.append(
+                    f"{task.planner} / {task.condition} / trial {task.trial}: {result.error}"
+                )
+                bar.write(f"episode failed: {outcome.failures[-1]}", file=sys.stderr)
+            else:
+                outcome.stored += int(store.add_episode(result.row))
+                outcome.unstable += int(result.row["status"] == "unstable")
+            bar.update()
+    return outcome
