@@ -399,7 +399,8 @@ def _load_mujoco() -> None:
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``dualctrl`` console script."""
     args = build_parser().parse_args(argv)
-    _load_mujoco()
+    if args.command != "report":  # the report reads a store only
+        _load_mujoco()
     try:
         commands = {
             "run": _run,

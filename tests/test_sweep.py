@@ -84,6 +84,14 @@ def test_smoke_sweep_on_two_workers_equals_one_worker(one_worker, tmp_path):
     assert again.returncode == 0 and "30 already stored, 0 run" in again.stdout
     assert outcomes(db) == reference
 
+    report = dualctrl("report", "--db", db, "--out", tmp_path / "report")
+    assert report.returncode == 0, report.stderr
+    text = (tmp_path / "report" / "report.md").read_text()
+    assert all(planner in text for planner in load_spec(SMOKE).planners)
+    for name in ("reward_smoke.png", "time_domain_smoke.png", "decision_time.png"):
+        assert (tmp_path / "report" / name).read_bytes().startswith(b"\x89PNG")
+    assert len((tmp_path / "report" / "episodes.csv").read_text().splitlines()) == 31
+
 
 def _stored(db: Path) -> int:
     if not db.exists():

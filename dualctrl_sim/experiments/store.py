@@ -96,29 +96,41 @@ class ResultsStore:
     """An open results store; creates the file and its tables on first use."""
 
     def __init__(self, path: str | Path, create: bool = True) -> None:
+        """Open the store at ``path``; ``create=False`` opens an existing one read-only (a
+        report never writes to it, and a file that is not a store is left as it was)."""
         self.path = Path(path)
         if not create and not self.path.is_file():
             raise ConfigError(f"results store not found: {self.path}")
         if create and not self.path.parent.is_dir():
             raise ConfigError(f"cannot create {self.path}: {self.path.parent} is not a folder")
         try:
-            self._db = sqlite3.connect(self.path, timeout=60)
-            self._db.execute("PRAGMA journal_mode=WAL")  # readers never block the writer
-            self._db.execute("PRAGMA synchronous=NORMAL")  # durable against a killed process
-            version = self._db.execute("PRAGMA user_version").fetchone()[0]
-            if version not in (0, SCHEMA_VERSION):
-                raise ConfigError(
-                    f"{self.path}: results store of schema {version}, this dualctrl reads "
-                    f"{SCHEMA_VERSION}"
-                )
-            if version == 0 and create:
-                self._db.executescript(SCHEMA)
-                self._db.execute(f"PRAGMA user_version={SCHEMA_VERSION}")
-                self._db.commit()
-            elif version == 0:
-                raise ConfigError(f"{self.path}: not a dualctrl results store")
+            if create:
+                self._db = sqlite3.connect(self.path, timeout=60)
+            else:
+                self._db = sqlite3.connect(f"{self.path.absolute().as_uri()}?mode=ro", uri=True)
+            self._check_schema(create)
         except sqlite3.DatabaseError as exc:
             raise ConfigError(f"{self.path}: not a usable results store ({exc})") from None
+
+    def _check_schema(self, create: bool) -> None:
+        """Refuse another schema or another program's database; make the tables of a new
+        store."""
+        version = self._db.execute("PRAGMA user_version").fetchone()[0]
+        if version not in (0, SCHEMA_VERSION):
+            raise ConfigError(
+                f"{self.path}: results store of schema {version}, this dualctrl reads "
+                f"{SCHEMA_VERSION}"
+            )
+        if version == 0:
+            tables = self._db.execute("SELECT COUNT(*) FROM sqlite_master").fetchone()[0]
+            if tables or not create:
+                raise ConfigError(f"{self.path}: not a dualctrl results store")
+            self._db.executescript(SCHEMA)
+            self._db.execute(f"PRAGMA user_version={SCHEMA_VERSION}")
+            self._db.commit()
+        if create:
+            self._db.execute("PRAGMA journal_mode=WAL")  # readers never block the writer
+            self._db.execute("PRAGMA synchronous=NORMAL")  # durable against a killed process
 
     def close(self) -> None:
         """Close the file (every episode is already committed)."""
