@@ -281,16 +281,24 @@ def build_scenario(values: dict[str, Any]) -> Scenario:
     return Scenario(**{k: _coerce(k, v) for k, v in values.items()})
 
 
-def load_toml(path: str | Path) -> dict[str, Any]:
-    """The settings of a TOML file as a flat dict (one clear error if it cannot be read)."""
+def read_toml(path: str | Path, what: str = "config file") -> dict[str, Any]:
+    """A TOML file's contents; ``what`` names the file in the one-line error if it cannot be
+    read."""
     path = Path(path)
     try:
         with path.open("rb") as fh:
-            data = tomllib.load(fh)
+            return tomllib.load(fh)
     except FileNotFoundError:
-        raise ConfigError(f"config file not found: {path}") from None
+        raise ConfigError(f"{what} not found: {path}") from None
+    except IsADirectoryError:
+        raise ConfigError(f"{what} is a folder, not a file: {path}") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{path}: invalid TOML: {exc}") from None
+
+
+def load_toml(path: str | Path) -> dict[str, Any]:
+    """The settings of a TOML file as a flat dict (one clear error if it cannot be read)."""
+    data = read_toml(path)
     nested = [k for k, v in data.items() if isinstance(v, dict)]
     if nested:
         raise ConfigError(

@@ -210,42 +210,37 @@ def mcts_beats_qmdp_at_high_noise(noise: SweepRewards | None) -> ClaimResult:
     return ClaimResult(claim, test, HOLDS if all(ahead) else FAILS, detail)
 
 
-def _across_bounds(lower_bound: SweepRewards, planner: str) -> Estimate:
-    """Mean at the highest bound minus mean at the lowest, with the combined SE."""
+def _across_bounds(
+    lower_bound: SweepRewards | None, planner: str, claim: str, test: str, holds
+) -> ClaimResult:
+    """A claim on ``planner``'s mean at the highest bound minus its mean at the lowest
+    (unpaired: different conditions), decided by ``holds(difference in combined SE)``."""
+    reason = _missing(lower_bound, "lower-bound", (planner,))
+    if reason or lower_bound.levels.size < 2:
+        return _untestable(claim, test, reason or "needs two bounds")
     rewards = lower_bound.rewards[planner]
-    return unpaired_difference(rewards[-1], rewards[0])
+    e = unpaired_difference(rewards[-1], rewards[0])
+    if not _testable([e]):
+        return _untestable(claim, test, f"fewer than two episodes at {_ends(lower_bound)}")
+    levels = f"{_level(lower_bound.levels[-1])} - {_level(lower_bound.levels[0])}"
+    verdict = HOLDS if holds(e.z) else FAILS
+    return ClaimResult(claim, test, verdict, f"{planner} {levels}: {e} = {e.z:+.1f} SE")
 
 
 def mpc_degrades_with_lower_bound(lower_bound: SweepRewards | None) -> ClaimResult:
     """MPC's mean at the highest bound exceeds its mean at the lowest by more than 2
-    combined SE (unpaired: different conditions)."""
-    claim = "MPC degrades as the lower bound falls"
+    combined SE."""
     test = f"mpc mean at the highest bound - at the lowest > {Z:g} x sqrt(sem_hi² + sem_lo²)"
-    reason = _missing(lower_bound, "lower-bound", ("mpc",))
-    if reason or lower_bound.levels.size < 2:
-        return _untestable(claim, test, reason or "needs two bounds")
-    e = _across_bounds(lower_bound, "mpc")
-    if not _testable([e]):
-        return _untestable(claim, test, f"fewer than two episodes at {_ends(lower_bound)}")
-    levels = f"{_level(lower_bound.levels[-1])} - {_level(lower_bound.levels[0])}"
-    return ClaimResult(
-        claim, test, HOLDS if e.z > Z else FAILS, f"mpc {levels}: {e} = {e.z:+.1f} SE"
+    return _across_bounds(
+        lower_bound, "mpc", "MPC degrades as the lower bound falls", test, lambda z: z > Z
     )
 
 
 def mcts_flat_across_bounds(lower_bound: SweepRewards | None) -> ClaimResult:
     """MCTS's means at the highest and lowest bound differ by less than 2 combined SE."""
-    claim = "MCTS stays about flat across lower bounds"
     test = f"|mcts mean at the highest bound - at the lowest| < {Z:g} x combined SE"
-    reason = _missing(lower_bound, "lower-bound", ("mcts",))
-    if reason or lower_bound.levels.size < 2:
-        return _untestable(claim, test, reason or "needs two bounds")
-    e = _across_bounds(lower_bound, "mcts")
-    if not _testable([e]):
-        return _untestable(claim, test, f"fewer than two episodes at {_ends(lower_bound)}")
-    levels = f"{_level(lower_bound.levels[-1])} - {_level(lower_bound.levels[0])}"
-    return ClaimResult(
-        claim, test, HOLDS if abs(e.z) < Z else FAILS, f"mcts {levels}: {e} = {e.z:+.1f} SE"
+    return _across_bounds(
+        lower_bound, "mcts", "MCTS stays about flat across lower bounds", test, lambda z: abs(z) < Z
     )
 
 

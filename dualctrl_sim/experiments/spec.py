@@ -20,14 +20,13 @@ from __future__ import annotations
 import hashlib
 import itertools
 import json
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from dualctrl_sim.scenario import ConfigError, Scenario, build_scenario, load_toml
+from dualctrl_sim.scenario import ConfigError, Scenario, build_scenario, load_toml, read_toml
 
 SWEEP_KEYS = {"name", "seed", "trials", "planners", "description", "paper_figure", "time_domain"}
 TABLES = {"sweep", "scenario", "grid", "conditions"}
@@ -111,15 +110,7 @@ def episode_seed(sweep_seed: int, condition: str, trial: int) -> int:
 def load_spec(path: str | Path) -> SweepSpec:
     """Read and validate a sweep spec; every error is one ConfigError line naming the file."""
     path = Path(path)
-    try:
-        with path.open("rb") as fh:
-            data = tomllib.load(fh)
-    except FileNotFoundError:
-        raise ConfigError(f"sweep spec not found: {path}") from None
-    except IsADirectoryError:
-        raise ConfigError(f"sweep spec is a folder, not a file: {path}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{path}: invalid TOML: {exc}") from None
+    data = read_toml(path, "sweep spec")
     try:
         return _parse(data, path)
     except ConfigError as exc:
