@@ -146,3 +146,34 @@ def test_ray_backend_gives_the_local_results(tmp_path):
     assert p.returncode == 0, p.stderr
     assert "8 episodes, 0 already stored, 8 run and stored" in p.stdout
     assert outcomes(ray) == outcomes(local)
+
+
+UNSTABLE = """
+[sweep]
+name = "stiff-grip"
+seed = 2
+trials = 6
+planners = ["mpc-oracle"]
+
+[scenario]
+truth = "mujoco"
+steps = 5
+param_lower_bound = 0.0375
+mujoco_pusher_mass = 0.2
+mujoco_grip_timeconst = 0.02
+"""
+
+
+def test_a_blown_up_simulation_is_stored_as_unstable(tmp_path):
+    # The stiffest grip on the lightest boxes blows up at 20 substeps in trial 5 of this seed.
+    spec_path = tmp_path / "stiff.toml"
+    spec_path.write_text(UNSTABLE)
+    spec = load_spec(spec_path)
+    with ResultsStore(tmp_path / "results.sqlite") as store:
+        outcome = run_sweep(spec, store, workers=1, progress=False)
+        assert (outcome.stored, outcome.unstable, outcome.failures) == (6, 1, [])
+        rows = {r["trial"]: r for r in store.episodes()}
+        assert run_sweep(spec, store, workers=1, progress=False).stored == 0  # not retried
+    assert rows[5]["status"] == "unstable" and rows[5]["total_reward"] is None
+    assert "went unstable" in rows[5]["error"]
+    assert all(rows[t]["status"] == "ok" and rows[t]["error"] == "" for t in range(5))
