@@ -115,6 +115,13 @@ def test_summary_means_are_the_means_of_the_episodes(report):
         assert np.isclose(float(row["mean"]), rewards.mean(), rtol=1e-12)
         sem = rewards.std(ddof=1) / np.sqrt(rewards.size)
         assert np.isclose(float(row["sem"]), sem, rtol=1e-12)
+        assert np.isclose(float(row["median"]), np.median(rewards), rtol=1e-12)
+        # the report's medians table shows the same median
+        cell = f"{np.median(rewards):.1f}"
+        text = report["report"].read_text()
+        medians = text[text.index("Medians of the same episodes") :]
+        line = next(x for x in medians.splitlines() if x.startswith(f"| `{row['condition']}`"))
+        assert cell in line
 
 
 def test_the_printed_command_reproduces_an_episode(report, store_path, tmp_path):

@@ -567,6 +567,11 @@ def _sweep_section(sweep: Sweep, figure: dict[str, Any] | None) -> list[str]:
         )
     parts.append(f"![total reward, {name}](reward_{sweep.slug}.png)")
     parts.append(_reward_table(sweep, figure))
+    parts.append(
+        "Medians of the same episodes (total rewards are heavy-tailed: a few runaway "
+        "episodes can move a mean by more than the planners' differences):\n\n"
+        + _median_table(sweep)
+    )
     condition = time_domain_condition(sweep.spec)
     parts.append(
         f"### Time domain: `{condition}`\n\nMean absolute error of the five parameters (mass, "
@@ -633,6 +638,21 @@ def _reward_table(sweep: Sweep, figure: dict[str, Any] | None) -> str:
             cells.append(_ranking({p: theirs[p][0] for p in shared}) or "-")
         rows.append(cells)
     return _table(header, rows)
+
+
+def _median_table(sweep: Sweep) -> str:
+    """The median total reward per condition and planner, and the planners' order by it."""
+    groups = sweep.groups
+    rows = []
+    for condition in sweep.conditions:
+        medians = {
+            p: groups[condition, p].median
+            for p in sweep.planners
+            if (condition, p) in groups and groups[condition, p].n
+        }
+        cells = [f"{medians[p]:.1f}" if p in medians else "-" for p in sweep.planners]
+        rows.append([f"`{condition}`", *cells, _ranking(medians) or "-"])
+    return _table(["condition", *sweep.planners, "order (medians)"], rows)
 
 
 def _group_cell(g: Group | None) -> str:
