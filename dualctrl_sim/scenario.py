@@ -32,6 +32,10 @@ TRUTHS = ("linear", "mujoco")
 DISCRETISATIONS = ("euler", "zoh")
 LEAF_VALUES = ("immediate", "rollout")
 RANDOM_ACTIONS = ("independent", "diagonal")
+# Which side of the initial parameter error is drawn from the prior: the true parameters
+# (the paper: "drawn from N(1, 0.5)"; the filter starts at the prior mean), or the filter's
+# estimate (the authors' code: the truth starts at the prior mean, all ones).
+INITIAL_DRAWS = ("truth", "estimate")
 
 
 class ConfigError(ValueError):
@@ -60,6 +64,7 @@ class Scenario:
     # Initial parameters ~ N(param_prior_mean, param_prior_var) truncated; the filter's prior.
     param_prior_mean: float = 1.0
     param_prior_var: float = 0.5
+    initial_draw: str = "truth"  # drawn from the prior: "truth" (the paper) or "estimate" (code)
     # Initial physical state ~ N(init_state_mean, diag(init_state_std^2)).
     init_state_mean: tuple[float, ...] = (1.0, 1.0, 1.0, 1.0, 1.0, 1.0)
     init_state_std: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
@@ -179,32 +184,45 @@ class Scenario:
 
     def draw_initial_hyperstate(self, rng: np.random.Generator) -> np.ndarray:
         """The true initial hyperstate: state from the initial-state distribution, parameters
-        from the truncated prior."""
+        from the truncated prior (``initial_draw = "truth"``) or at its mean ("estimate")."""
         state = np.asarray(self.init_state_mean) + np.asarray(
             self.init_state_std
         ) * rng.standard_normal(N_STATE)
-        params = self.param_prior_mean + math.sqrt(self.param_prior_var) * rng.standard_normal(
-            N_PARAM
-        )
-        params = np.clip(params, self.param_lower, self.param_upper)
+        if self.initial_draw == "truth":
+            params = self._draw_params(rng)
+        else:
+            params = np.clip(
+                np.full(N_PARAM, self.param_prior_mean), self.param_lower, self.param_upper
+            )
         return np.concatenate([state, params])
 
     def initial_belief(
         self, true_hyperstate: np.ndarray, rng: np.random.Generator
     ) -> GaussianBelief:
         """The filter's prior: state estimate off by N(0, belief_state_var), parameters at the
-        prior mean; covariance diag(belief_state_var, param_prior_var)."""
+        prior mean (``initial_draw = "truth"``) or drawn from the truncated prior
+        ("estimate"); covariance diag(belief_state_var, param_prior_var)."""
         mean = np.empty(N_HYPER)
         mean[:N_STATE] = true_hyperstate[:N_STATE] + math.sqrt(
             self.belief_state_var
         ) * rng.standard_normal(N_STATE)
-        mean[N_STATE:] = self.param_prior_mean
+        if self.initial_draw == "truth":
+            mean[N_STATE:] = self.param_prior_mean
+        else:
+            mean[N_STATE:] = self._draw_params(rng)
         cov = np.diag(
             np.concatenate(
                 [np.full(N_STATE, self.belief_state_var), np.full(N_PARAM, self.param_prior_var)]
             )
         )
         return GaussianBelief(mean, cov)
+
+    def _draw_params(self, rng: np.random.Generator) -> np.ndarray:
+        """Parameters from the prior N(param_prior_mean, param_prior_var), truncated."""
+        params = self.param_prior_mean + math.sqrt(self.param_prior_var) * rng.standard_normal(
+            N_PARAM
+        )
+        return np.clip(params, self.param_lower, self.param_upper)
 
     # -- I/O -------------------------------------------------------------------------------
 
@@ -344,6 +362,10 @@ def _validate(s: Scenario) -> None:
         raise ConfigError(
             f"tree_random_actions: expected one of {list(RANDOM_ACTIONS)}, "
             f"got {s.tree_random_actions!r}"
+        )
+    if s.initial_draw not in INITIAL_DRAWS:
+        raise ConfigError(
+            f"initial_draw: expected one of {list(INITIAL_DRAWS)}, got {s.initial_draw!r}"
         )
     if s.tree_leaf_value not in LEAF_VALUES:
         raise ConfigError(

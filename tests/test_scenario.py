@@ -5,6 +5,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from dualctrl_sim.model import N_STATE
 from dualctrl_sim.scenario import ConfigError, Scenario, build_scenario, load_toml
 from planners.tree_search import SearchSettings
 
@@ -92,3 +93,21 @@ def test_initial_parameters_follow_the_prior_when_untruncated():
     p = np.array([s.draw_initial_hyperstate(rng)[6:] for _ in range(20000)])
     assert abs(p[:, 0].mean() - 1.0) < 0.02  # a bound near 0 is ~1.4 sigma: mean barely shifts
     assert abs(np.median(p[:, 2]) - 1.0) < 0.02
+
+
+def test_initial_draw_chooses_which_side_of_the_parameter_error_is_random():
+    paper, code = Scenario(), Scenario(initial_draw="estimate")
+    for seed in range(20):
+        rng = np.random.default_rng(seed)
+        xi = paper.draw_initial_hyperstate(rng)
+        belief = paper.initial_belief(xi, rng)
+        assert np.all(belief.mean[N_STATE:] == 1.0) and np.all(xi[N_STATE:] >= 0.0625)
+        rng = np.random.default_rng(seed)
+        xi_code = code.draw_initial_hyperstate(rng)
+        belief_code = code.initial_belief(xi_code, rng)
+        assert np.all(xi_code[N_STATE:] == 1.0)  # the authors' code: the truth at all ones
+        assert np.all(belief_code.mean[N_STATE:] >= 0.0625)
+        assert not np.allclose(belief_code.mean[N_STATE:], 1.0)
+        np.testing.assert_array_equal(belief_code.cov, belief.cov)
+    with pytest.raises(ConfigError, match="initial_draw: expected one of"):
+        Scenario(initial_draw="both")

@@ -83,6 +83,9 @@ def test_spec_hash_follows_what_decides_the_results(tmp_path):
     base = load_spec(write_spec(tmp_path, SPEC.format(planners='["mpc"]')))
     more = load_spec(write_spec(tmp_path, SPEC.format(planners='["mpc", "qmdp"]'), "b.toml"))
     assert base.spec_hash == more.spec_hash
+    # a field set to its default is no change
+    same = SPEC.format(planners='["mpc"]').replace("steps = 5", "steps = 5\ndt = 0.1")
+    assert load_spec(write_spec(tmp_path, same, "d.toml")).spec_hash == base.spec_hash
     for change in (("seed = 3", "seed = 4"), ("steps = 5", "steps = 6"), ("0.2", "0.3")):
         changed = SPEC.format(planners='["mpc"]').replace(*change)
         assert load_spec(write_spec(tmp_path, changed, "c.toml")).spec_hash != base.spec_hash

@@ -78,10 +78,16 @@ class SweepSpec:
 
     @property
     def spec_hash(self) -> str:
-        """A short hash of the seed and the conditions' full scenarios."""
+        """A short hash of the seed and of every condition's scenario, given by the fields
+        that differ from the defaults (so a scenario field added later, at a default that
+        keeps the old behaviour, leaves existing stores valid)."""
+        defaults = Scenario().to_dict()
         content = {
             "seed": self.seed,
-            "conditions": [[c.name, c.scenario.to_dict()] for c in self.conditions],
+            "conditions": [
+                [c.name, {k: v for k, v in c.scenario.to_dict().items() if v != defaults[k]}]
+                for c in self.conditions
+            ],
         }
         text = json.dumps(content, sort_keys=True, default=str)
         return hashlib.sha256(text.encode()).hexdigest()[:16]
