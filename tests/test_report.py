@@ -216,6 +216,13 @@ def test_claim_verdicts_on_synthetic_rewards(name):
     assert result.claim and result.test and result.detail
 
 
+def test_too_wide_a_spread_is_not_flat():
+    rng = np.random.default_rng(2)
+    wide = rng.normal(-190.0, 600.0, (3, 40))  # means about equal, SE far beyond the margin
+    result = claims.mcts_flat_across_bounds(SweepRewards(np.array(BOUNDS), {"mcts": wide}))
+    assert result.verdict == FAILS, result
+
+
 def test_claims_need_their_planners_and_trials():
     assert claims.beat_mpc_at_high_noise(sweep(NOISE, mpc=[0] * 3, mcts=[0] * 3)).verdict == (
         UNTESTABLE

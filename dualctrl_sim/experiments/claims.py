@@ -22,6 +22,9 @@ UNTESTABLE = "not testable with this store"
 
 ORACLE = "mpc-oracle"
 Z = 2.0  # the tests' threshold, in standard errors
+# "About flat": a change within this share of the level. The paper's own MPC oracle, which
+# it calls "relatively constant", moves by 8% across the bounds.
+FLAT_MARGIN = 0.2
 
 
 @dataclass(frozen=True)
@@ -214,7 +217,7 @@ def _across_bounds(
     lower_bound: SweepRewards | None, planner: str, claim: str, test: str, holds
 ) -> ClaimResult:
     """A claim on ``planner``'s mean at the highest bound minus its mean at the lowest
-    (unpaired: different conditions), decided by ``holds(difference in combined SE)``."""
+    (unpaired: different conditions), decided by ``holds(difference, mean at the highest)``."""
     reason = _missing(lower_bound, "lower-bound", (planner,))
     if reason or lower_bound.levels.size < 2:
         return _untestable(claim, test, reason or "needs two bounds")
@@ -222,9 +225,11 @@ def _across_bounds(
     e = unpaired_difference(rewards[-1], rewards[0])
     if not _testable([e]):
         return _untestable(claim, test, f"fewer than two episodes at {_ends(lower_bound)}")
+    highest = mean_sem(rewards[-1])[0]
     levels = f"{_level(lower_bound.levels[-1])} - {_level(lower_bound.levels[0])}"
-    verdict = HOLDS if holds(e.z) else FAILS
-    return ClaimResult(claim, test, verdict, f"{planner} {levels}: {e} = {e.z:+.1f} SE")
+    detail = f"{planner} {levels}: {e} = {e.z:+.1f} SE; mean at {_level(lower_bound.levels[-1])}"
+    detail += f": {highest:.1f}"
+    return ClaimResult(claim, test, HOLDS if holds(e, highest) else FAILS, detail)
 
 
 def mpc_degrades_with_lower_bound(lower_bound: SweepRewards | None) -> ClaimResult:
@@ -232,15 +237,24 @@ def mpc_degrades_with_lower_bound(lower_bound: SweepRewards | None) -> ClaimResu
     combined SE."""
     test = f"mpc mean at the highest bound - at the lowest > {Z:g} x sqrt(sem_hi² + sem_lo²)"
     return _across_bounds(
-        lower_bound, "mpc", "MPC degrades as the lower bound falls", test, lambda z: z > Z
+        lower_bound, "mpc", "MPC degrades as the lower bound falls", test, lambda e, _: e.z > Z
     )
 
 
 def mcts_flat_across_bounds(lower_bound: SweepRewards | None) -> ClaimResult:
-    """MCTS's means at the highest and lowest bound differ by less than 2 combined SE."""
-    test = f"|mcts mean at the highest bound - at the lowest| < {Z:g} x combined SE"
+    """MCTS's means at the highest and lowest bound are equivalent: the difference, widened
+    by 2 combined SE either way, stays within ``FLAT_MARGIN`` of the mean at the highest
+    bound. An equivalence test, so that a spread too wide to tell does not count as flat."""
+    test = (
+        f"equivalence: |mcts mean at the highest bound - at the lowest| + {Z:g} x combined SE "
+        f"<= {FLAT_MARGIN:.0%} of |mean at the highest bound|"
+    )
     return _across_bounds(
-        lower_bound, "mcts", "MCTS stays about flat across lower bounds", test, lambda z: abs(z) < Z
+        lower_bound,
+        "mcts",
+        "MCTS stays about flat across lower bounds",
+        test,
+        lambda e, highest: abs(e.mean) + Z * e.se <= FLAT_MARGIN * abs(highest),
     )
 
 
