@@ -327,30 +327,51 @@ def _positions(sweep: Sweep) -> np.ndarray:
 
 
 def _reward_figure(sweep: Sweep, paper_figure: dict[str, Any] | None) -> Figure:
-    """Total reward (mean ± SEM) per condition and planner; the paper's beside it."""
-    fig, axes = _figure(11 if paper_figure else 6.5, 2 if paper_figure else 1, sweep.axis is None)
+    """Total reward per condition and planner, as mean ± SEM and as median with its 95%
+    interval (a few runaway episodes can dominate a mean); the paper's beside them."""
+    columns = 3 if paper_figure else 2
+    fig, axes = _figure(5.2 * columns + 0.8, columns, sweep.axis is None)
     x = _positions(sweep)
     order = np.argsort(x)
     width = np.ptp(x) if x.size > 1 else 1.0
-    groups = sweep.groups
     for i, planner in enumerate(sweep.planners):
-        stats = [groups.get((c, planner)) for c in sweep.conditions]
-        mean = np.array([g.mean if g else np.nan for g in stats])
-        sem = np.array([g.sem if g else np.nan for g in stats])
+        rewards = [
+            sweep.cols["total_reward"][sweep.group(ci, i) & sweep.ok]
+            for ci in range(len(sweep.conditions))
+        ]
+        mean, sem = np.array([mean_sem(r)[:2] for r in rewards]).T
+        median = np.array([np.median(r) if r.size else np.nan for r in rewards])
+        low, high = np.array([_median_interval(r) for r in rewards]).T
         shift = (i - (len(sweep.planners) - 1) / 2) * 0.008 * width  # error bars apart
-        axes[0].errorbar(
-            x[order] + shift, mean[order], sem[order], label=planner, color=_colour(planner, i),
-            marker="o", markersize=3, capsize=3,
-        )  # fmt: skip
-    _label_x(axes[0], sweep)
+        style = {"label": planner, "color": _colour(planner, i), "marker": "o", "markersize": 3}
+        axes[0].errorbar(x[order] + shift, mean[order], sem[order], capsize=3, **style)
+        spread = np.vstack([median - low, high - median])[:, order]
+        axes[1].errorbar(x[order] + shift, median[order], spread, capsize=3, **style)
     axes[0].set_ylabel("total reward (mean ± SEM)")
-    axes[0].set_title(f"{sweep.spec['name']}: this store")
-    axes[0].legend(fontsize=8)
+    axes[0].set_title(f"{sweep.spec['name']}: means")
+    axes[1].set_ylabel("total reward (median, 95% interval)")
+    axes[1].set_title(f"{sweep.spec['name']}: medians")
+    for ax in axes[:2]:
+        _label_x(ax, sweep)
+        ax.legend(fontsize=8)
     if paper_figure:
-        _paper_panel(axes[1], paper_figure, sweep.planners)
+        _paper_panel(axes[2], paper_figure, sweep.planners)
         if sweep.axis == paper_figure["axis"]:
-            axes[0].sharex(axes[1])
+            axes[0].sharex(axes[2])
+            axes[1].sharex(axes[2])
     return fig
+
+
+def _median_interval(values: np.ndarray) -> tuple[float, float]:
+    """A distribution-free 95% interval of the median: the order statistics at ranks
+    n/2 -+ 0.98 sqrt(n) (the binomial's normal approximation)."""
+    if values.size == 0:
+        return np.nan, np.nan
+    ordered = np.sort(values)
+    half = 0.98 * np.sqrt(values.size)
+    low = int(np.clip(np.floor(values.size / 2 - half), 0, values.size - 1))
+    high = int(np.clip(np.ceil(values.size / 2 + half), 0, values.size - 1))
+    return float(ordered[low]), float(ordered[high])
 
 
 def _label_x(ax: Axes, sweep: Sweep) -> None:
