@@ -3,7 +3,8 @@
 Runs the same sweep (the paper's scenario at process noise 0.01: mpc, qmdp and mcts, 50
 steps) into a fresh store once per worker count and reports wall time, episodes per second
 and the speed-up over one worker. Wall time includes everything a user waits for: starting
-the workers and compiling the tree search in each (about 10 s).
+the workers and compiling the tree search in each (about 10 s). The episodes' own run times,
+summed, tell start-up and idle time apart from episodes slowed by sharing the machine.
 
     .venv/bin/python scripts/sweep_scaling.py [--trials 40] [--workers 1 2] [--json FILE]
 """
@@ -49,12 +50,19 @@ def main() -> None:
                 start = time.perf_counter()
                 outcome = run_sweep(spec, store, workers=workers, progress=False)
                 wall = time.perf_counter() - start
+                busy = sum(row["wall_s"] for row in store.episodes(columns=["wall_s"]))
             results.append(
-                {"workers": workers, "episodes": outcome.stored, "wall_s": round(wall, 1)}
+                {
+                    "workers": workers,
+                    "episodes": outcome.stored,
+                    "wall_s": round(wall, 1),
+                    "episode_s_total": round(busy, 1),
+                }
             )
             print(
                 f"{workers} workers: {outcome.stored} episodes in {wall:.1f} s "
-                f"({outcome.stored / wall:.2f} episodes/s)",
+                f"({outcome.stored / wall:.2f} episodes/s); the episodes themselves took "
+                f"{busy:.1f} s in all (compilation included)",
                 flush=True,
             )
     base = results[0]["wall_s"]
