@@ -166,7 +166,7 @@ def test_bad_spec_is_one_line_exit_2_and_no_store(tmp_path, text, message):
     ("args", "message"),
     [
         (["/no/such/spec.toml", "--db", "{db}"], "sweep spec not found"),
-        (["{spec}", "--db", "/no/such/folder/r.sqlite"], "is not a folder"),
+        (["{spec}", "--db", "{notdb}/r.sqlite"], "cannot create"),
         (["{spec}", "--db", "{db}", "--workers", "0"], "--workers must be at least 1"),
         (["{spec}", "--db", "{db}", "--address", "ray://x:1"], "add --backend ray"),
         (["{spec}", "--db", "{notdb}"], "not a usable results store"),
@@ -204,6 +204,11 @@ def _row(**changes):
         "finished_at": "now",
     }
     return row | changes
+
+
+def test_a_new_store_gets_its_folder(tmp_path):
+    with ResultsStore(tmp_path / "new" / "folder" / "r.sqlite") as store:
+        assert store.count() == 0
 
 
 def test_store_keeps_one_row_per_episode(tmp_path):

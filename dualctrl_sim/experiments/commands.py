@@ -9,7 +9,7 @@ import sys
 import time
 from pathlib import Path
 
-from dualctrl_sim.experiments.executors import BACKENDS
+from dualctrl_sim.experiments.executors import BACKENDS, check_backend
 from dualctrl_sim.scenario import ConfigError
 
 EXIT_FAILED_EPISODES = 1
@@ -55,6 +55,7 @@ def sweep_command(args: argparse.Namespace) -> int:
         raise ConfigError(f"--workers must be at least 1, got {args.workers}")
     if args.address and args.backend != "ray":
         raise ConfigError("--address names a Ray cluster; add --backend ray")
+    check_backend(args.backend)
     start = time.perf_counter()
     with ResultsStore(args.db) as store:
         outcome = run_sweep(

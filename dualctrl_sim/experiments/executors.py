@@ -9,6 +9,7 @@ task, never on the worker, so the executors are interchangeable.
 from __future__ import annotations
 
 import ctypes
+import importlib.util
 import multiprocessing
 import os
 import signal
@@ -80,12 +81,9 @@ def run_ray(
 ) -> Iterator[TaskOutcome]:
     """Run ``tasks`` on Ray: the cluster at ``address``, or a local instance of ``workers``
     CPUs. Every machine of a cluster needs this package installed, as here."""
-    try:
-        import ray
-    except ImportError:
-        raise ConfigError(
-            "--backend ray needs Ray: pip install '.[ray]' (or pip install 'ray[default]')"
-        ) from None
+    check_backend("ray")
+    import ray
+
     options: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False}
     if address:
         options["address"] = address
@@ -108,14 +106,21 @@ def run_ray(
         ray.shutdown()
 
 
+def check_backend(backend: str) -> None:
+    """Fail now, before a store is touched, if ``backend`` is unknown or not installed."""
+    if backend not in BACKENDS:
+        raise ConfigError(f"--backend: expected one of {list(BACKENDS)}, got {backend!r}")
+    if backend == "ray" and importlib.util.find_spec("ray") is None:
+        raise ConfigError("--backend ray needs Ray: pip install -e '.[ray]'")
+
+
 def run_tasks(
     tasks: Sequence[EpisodeTask], workers: int, backend: str = "local", address: str | None = None
 ) -> Iterator[TaskOutcome]:
     """Run ``tasks`` with the named backend."""
     if workers < 1:
         raise ConfigError(f"--workers must be at least 1, got {workers}")
-    if backend not in BACKENDS:
-        raise ConfigError(f"--backend: expected one of {list(BACKENDS)}, got {backend!r}")
+    check_backend(backend)
     if address and backend != "ray":
         raise ConfigError("--address names a Ray cluster; add --backend ray")
     if backend == "ray":

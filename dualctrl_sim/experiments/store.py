@@ -101,8 +101,11 @@ class ResultsStore:
         self.path = Path(path)
         if not create and not self.path.is_file():
             raise ConfigError(f"results store not found: {self.path}")
-        if create and not self.path.parent.is_dir():
-            raise ConfigError(f"cannot create {self.path}: {self.path.parent} is not a folder")
+        if create:
+            try:
+                self.path.parent.mkdir(parents=True, exist_ok=True)
+            except OSError as exc:
+                raise ConfigError(f"cannot create {self.path}: {exc.strerror}") from None
         try:
             if create:
                 self._db = sqlite3.connect(self.path, timeout=60)
