@@ -9,8 +9,7 @@ import sys
 import time
 from pathlib import Path
 
-from dualctrl_sim.experiments.executors import BACKENDS, check_backend
-from dualctrl_sim.scenario import ConfigError
+from dualctrl_sim.experiments.executors import BACKENDS, check_options
 
 EXIT_FAILED_EPISODES = 1
 
@@ -51,11 +50,7 @@ def sweep_command(args: argparse.Namespace) -> int:
     from dualctrl_sim.experiments.sweep import run_sweep
 
     spec = load_spec(args.spec)
-    if args.workers < 1:
-        raise ConfigError(f"--workers must be at least 1, got {args.workers}")
-    if args.address and args.backend != "ray":
-        raise ConfigError("--address names a Ray cluster; add --backend ray")
-    check_backend(args.backend)
+    check_options(args.workers, args.backend, args.address)
     start = time.perf_counter()
     with ResultsStore(args.db) as store:
         outcome = run_sweep(

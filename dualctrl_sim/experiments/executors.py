@@ -114,15 +114,20 @@ def check_backend(backend: str) -> None:
         raise ConfigError("--backend ray needs Ray: pip install -e '.[ray]'")
 
 
-def run_tasks(
-    tasks: Sequence[EpisodeTask], workers: int, backend: str = "local", address: str | None = None
-) -> Iterator[TaskOutcome]:
-    """Run ``tasks`` with the named backend."""
+def check_options(workers: int, backend: str, address: str | None) -> None:
+    """Fail now, before a store is touched, on options no executor can run with."""
     if workers < 1:
         raise ConfigError(f"--workers must be at least 1, got {workers}")
     check_backend(backend)
     if address and backend != "ray":
         raise ConfigError("--address names a Ray cluster; add --backend ray")
+
+
+def run_tasks(
+    tasks: Sequence[EpisodeTask], workers: int, backend: str = "local", address: str | None = None
+) -> Iterator[TaskOutcome]:
+    """Run ``tasks`` with the named backend."""
+    check_options(workers, backend, address)
     if backend == "ray":
         return run_ray(tasks, workers, address)
     return run_local(tasks, workers)
