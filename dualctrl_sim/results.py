@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import tempfile
@@ -20,14 +21,19 @@ VERSIONED = ("dualctrl", "numpy", "scipy", "numba", "osqp", "filterpy", "mujoco"
 
 
 def package_versions() -> dict[str, str]:
-    """Versions of the packages that shape a result."""
-    out = {}
+    """Versions of the packages that shape a result (read once per process)."""
+    return dict(_installed_versions())
+
+
+@functools.cache
+def _installed_versions() -> tuple[tuple[str, str], ...]:
+    out = []
     for name in VERSIONED:
         try:
-            out[name] = metadata.version(name)
+            out.append((name, metadata.version(name)))
         except metadata.PackageNotFoundError:
-            out[name] = "absent"
-    return out
+            out.append((name, "absent"))
+    return tuple(out)
 
 
 @dataclass(frozen=True)

@@ -334,14 +334,19 @@ def _reward_figure(sweep: Sweep, paper_figure: dict[str, Any] | None) -> Figure:
     x = _positions(sweep)
     order = np.argsort(x)
     width = np.ptp(x) if x.size > 1 else 1.0
+    groups = sweep.groups
     for i, planner in enumerate(sweep.planners):
-        rewards = [
-            sweep.cols["total_reward"][sweep.group(ci, i) & sweep.ok]
-            for ci in range(len(sweep.conditions))
-        ]
-        mean, sem = np.array([mean_sem(r)[:2] for r in rewards]).T
-        median = np.array([np.median(r) if r.size else np.nan for r in rewards])
-        low, high = np.array([_median_interval(r) for r in rewards]).T
+        stats = [groups.get((c, planner)) for c in sweep.conditions]
+        mean, sem, median = (
+            np.array([getattr(g, name) if g else np.nan for g in stats])
+            for name in ("mean", "sem", "median")
+        )
+        low, high = np.array(
+            [
+                _median_interval(sweep.cols["total_reward"][sweep.group(ci, i) & sweep.ok])
+                for ci in range(len(sweep.conditions))
+            ]
+        ).T
         shift = (i - (len(sweep.planners) - 1) / 2) * 0.008 * width  # error bars apart
         style = {"label": planner, "color": _colour(planner, i), "marker": "o", "markersize": 3}
         axes[0].errorbar(x[order] + shift, mean[order], sem[order], capsize=3, **style)

@@ -220,14 +220,14 @@ def _conditions(base: dict[str, Any], grid: dict[str, Any], explicit: Any) -> li
         keys = list(grid)
         for combo in itertools.product(*(grid[k] for k in keys)):
             fields = dict(zip(keys, combo, strict=True))
-            overrides.append((",".join(f"{k}={v}" for k, v in fields.items()), fields))
+            overrides.append((_condition_name(fields), fields))
     if not isinstance(explicit, list) or not all(isinstance(c, dict) for c in explicit):
         raise ConfigError("[[conditions]] must be an array of tables")
     for index, entry in enumerate(explicit):
         fields = dict(entry)
         name = fields.pop("name", None)
         if name is None:
-            name = ",".join(f"{k}={v}" for k, v in fields.items()) or f"condition{index}"
+            name = _condition_name(fields) or f"condition{index}"
         if not isinstance(name, str) or not name:
             raise ConfigError(f"[[conditions]] #{index + 1}: name must be a non-empty string")
         overrides.append((name, fields))
@@ -247,3 +247,8 @@ def _conditions(base: dict[str, Any], grid: dict[str, Any], explicit: Any) -> li
             raise ConfigError(f"condition {name!r}: {exc}") from None
         conditions.append(Condition(name, fields, scenario))
     return conditions
+
+
+def _condition_name(fields: dict[str, Any]) -> str:
+    """The name of a condition that has none: the fields it sets, as ``key=value,...``."""
+    return ",".join(f"{k}={v}" for k, v in fields.items())

@@ -6,7 +6,6 @@ picklable without the sweep's own state.
 
 from __future__ import annotations
 
-import functools
 import json
 import time
 from datetime import UTC, datetime
@@ -20,11 +19,6 @@ from dualctrl_sim.experiments.store import encode_array
 from dualctrl_sim.policies import build_policy
 from dualctrl_sim.results import package_versions
 from dualctrl_sim.truth.mujoco import UnstableSimulation
-
-
-@functools.cache
-def _versions() -> str:
-    return json.dumps(package_versions())
 
 
 def run_task(task: EpisodeTask) -> dict[str, Any]:
@@ -66,6 +60,6 @@ def run_task(task: EpisodeTask) -> dict[str, Any]:
             "ukf_repairs": summary["ukf_repairs"],
         }
     row["wall_s"] = time.perf_counter() - start
-    row["versions"] = _versions()
+    row["versions"] = json.dumps(package_versions())
     row["finished_at"] = datetime.now(UTC).isoformat(timespec="seconds")
     return row
