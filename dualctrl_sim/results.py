@@ -68,6 +68,15 @@ class EpisodeResult:
         return float(np.mean(norms > self.scenario.state_bound))
 
     @property
+    def success(self) -> bool:
+        """Whether the box reached the goal region and stayed there: its true position within
+        the scenario's ``goal_radius`` of the goal after each of the last
+        ``goal_hold_steps`` steps."""
+        hold = min(self.scenario.goal_hold_steps, self.scenario.steps)
+        final = self.true_hyperstate[-hold:]
+        return bool(np.all(np.hypot(final[:, PX], final[:, PY]) <= self.scenario.goal_radius))
+
+    @property
     def param_abs_error(self) -> np.ndarray:
         """|true - estimated| of the 5 parameters at every step, shape (steps + 1, 5)."""
         return np.abs(self.true_hyperstate[:, N_STATE:] - self.belief_mean[:, N_STATE:])
@@ -89,6 +98,7 @@ class EpisodeResult:
             "param_abs_error_final": dict(zip(PARAM_NAMES, err[-1].tolist(), strict=True)),
             "param_abs_error_mean": float(err.mean()),
             "out_of_bound_fraction": self.out_of_bound_fraction,
+            "success": self.success,
             "ukf_diverged": bool(np.any(self.divergence_stat > DIVERGENCE_SIGMAS)),
             "ukf_divergence_stat_max": float(self.divergence_stat.max()),
             "ukf_param_diverged": bool(np.any(self.param_divergence_stat > DIVERGENCE_SIGMAS)),

@@ -78,6 +78,10 @@ class Scenario:
     # episode's out-of-bound fraction counts the steps beyond it (the paper's Table II
     # compares 4, 5 and 6).
     state_bound: float = 5.0
+    # Success: the true position within goal_radius of the goal (m) after each of the last
+    # goal_hold_steps steps (the goal region reached and held).
+    goal_radius: float = 0.5
+    goal_hold_steps: int = 10
     filter_meas_noise: float = 1e-6  # the filter's R (authors' code: 1e-6)
     reward_position: float = REWARD_PRESETS["code"][0]
     reward_velocity: float = REWARD_PRESETS["code"][1]
@@ -104,6 +108,14 @@ class Scenario:
     # Random proposals: each input uniform (the paper), or one number for all inputs
     # (the authors' code: points on the input box's diagonal).
     tree_random_actions: str = "independent"
+    # The probabilistic bounding heuristic (the paper's Algorithm 2) on the tree's new
+    # actions: accept the first of tree_bound_actions candidates whose next state's norm is
+    # within state_bound with this confidence (tree_bound_samples points of the belief's
+    # confidence ellipsoid); off by default.
+    tree_bounding: bool = False
+    tree_bound_confidence: float = 0.95
+    tree_bound_actions: int = 50
+    tree_bound_samples: int = 1000
 
     # MuJoCo truth: the scene and its mismatch knobs (docs/FIDELITY.md; each off by default,
     # which is the paper's physics).
@@ -339,8 +351,15 @@ def _validate(s: Scenario) -> None:
     # A zero mass or inertia makes the model singular, so the lower bound must be positive.
     for name in ("dt", "u_max", "param_prior_var", "filter_meas_noise", "ukf_alpha",
                  "cautious_noise_factor", "terminal_cov_trace", "friction_max",
-                 "param_lower_bound", "state_bound"):  # fmt: skip
+                 "param_lower_bound", "state_bound", "goal_radius"):  # fmt: skip
         positive(name)
+    for name in ("goal_hold_steps", "tree_bound_actions", "tree_bound_samples"):
+        if getattr(s, name) < 1:
+            raise ConfigError(f"{name}: must be at least 1, got {getattr(s, name)}")
+    if not 0 < s.tree_bound_confidence < 1:
+        raise ConfigError(
+            f"tree_bound_confidence: must be in (0, 1), got {s.tree_bound_confidence}"
+        )
     for name in ("process_noise", "param_drift_factor", "belief_state_var",
                  "meas_noise", "truth_drift_multiplier", "mujoco_coulomb_friction",
                  "mujoco_pusher_mass", "mujoco_grip_timeconst", "mujoco_actuator_lag",

@@ -75,6 +75,7 @@ class SweepSpec:
     description: str = ""
     paper_figure: str = ""
     time_domain: str = ""
+    kind: str = "sweep"  # sweep | stress | tuning: how the report shows it
 
     @property
     def spec_hash(self) -> str:

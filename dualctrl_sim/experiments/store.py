@@ -22,12 +22,13 @@ from dualctrl_sim.experiments.spec import SweepSpec
 from dualctrl_sim.model import N_PARAM
 from dualctrl_sim.scenario import ConfigError
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 
 SCHEMA = """
 CREATE TABLE IF NOT EXISTS specs (
     spec_hash TEXT PRIMARY KEY,
     name TEXT NOT NULL,
+    kind TEXT NOT NULL DEFAULT 'sweep', -- sweep | stress | tuning: how the report shows it
     description TEXT NOT NULL,
     paper_figure TEXT NOT NULL,
     time_domain TEXT NOT NULL,
@@ -66,6 +67,7 @@ CREATE TABLE IF NOT EXISTS episodes (
     ukf_diverged INTEGER,
     ukf_param_diverged INTEGER,
     out_of_bound_fraction REAL,
+    success INTEGER,                   -- goal region reached and held to the end
     final_position_error REAL,
     planner_fallbacks INTEGER,
     ukf_repairs INTEGER,
@@ -75,6 +77,17 @@ CREATE TABLE IF NOT EXISTS episodes (
     PRIMARY KEY (spec_hash, planner, condition, trial)
 );
 """
+
+# What each older schema lacks, added in place when a store of it is opened for writing
+# (read-only, the missing columns read as their defaults).
+MIGRATIONS = {
+    1: (
+        "ALTER TABLE specs ADD COLUMN kind TEXT NOT NULL DEFAULT 'sweep'",
+        "ALTER TABLE episodes ADD COLUMN success INTEGER",
+    ),
+}
+SPEC_DEFAULTS = {"kind": "sweep"}
+EPISODE_DEFAULTS = {"success": None}
 
 ARRAY_TYPES = {"rewards": "<f8", "param_abs_error": "<f4", "decision_ms": "<f4"}
 
@@ -112,6 +125,10 @@ class ResultsStore:
             else:
                 self._db = sqlite3.connect(f"{self.path.absolute().as_uri()}?mode=ro", uri=True)
             self._check_schema(create)
+            self._columns = {
+                table: {row[1] for row in self._db.execute(f"PRAGMA table_info({table})")}
+                for table in ("specs", "episodes")
+            }
         except sqlite3.DatabaseError as exc:
             raise ConfigError(f"{self.path}: not a usable results store ({exc})") from None
 
@@ -119,11 +136,17 @@ class ResultsStore:
         """Refuse another schema or another program's database; make the tables of a new
         store."""
         version = self._db.execute("PRAGMA user_version").fetchone()[0]
-        if version not in (0, SCHEMA_VERSION):
+        if version not in (0, *MIGRATIONS, SCHEMA_VERSION):
             raise ConfigError(
                 f"{self.path}: results store of schema {version}, this dualctrl reads "
-                f"{SCHEMA_VERSION}"
+                f"{SCHEMA_VERSION} and older"
             )
+        if version in MIGRATIONS and create:
+            with self._db:
+                for old in range(version, SCHEMA_VERSION):
+                    for statement in MIGRATIONS[old]:
+                        self._db.execute(statement)
+                self._db.execute(f"PRAGMA user_version={SCHEMA_VERSION}")
         if version == 0:
             tables = self._db.execute("SELECT COUNT(*) FROM sqlite_master").fetchone()[0]
             if tables or not create:
@@ -152,13 +175,16 @@ class ResultsStore:
         now = datetime.now(UTC).isoformat(timespec="seconds")
         with self._db:
             self._db.execute(
-                "INSERT INTO specs VALUES (?,?,?,?,?,?,?,?,?,?) ON CONFLICT(spec_hash) DO UPDATE "
-                "SET name=excluded.name, description=excluded.description, "
+                "INSERT INTO specs (spec_hash, name, kind, description, paper_figure, "
+                "time_domain, seed, trials, planners, source, registered_at) "
+                "VALUES (?,?,?,?,?,?,?,?,?,?,?) ON CONFLICT(spec_hash) DO UPDATE "
+                "SET name=excluded.name, kind=excluded.kind, description=excluded.description, "
                 "paper_figure=excluded.paper_figure, time_domain=excluded.time_domain, "
                 "trials=excluded.trials, planners=excluded.planners, source=excluded.source",
                 (
                     spec.spec_hash,
                     spec.name,
+                    spec.kind,
                     spec.description,
                     spec.paper_figure,
                     spec.time_domain,
@@ -207,6 +233,7 @@ class ResultsStore:
         (name, overrides, scenario) in the spec's order."""
         out = []
         for row in self._query("SELECT * FROM specs ORDER BY rowid"):
+            row.update({k: v for k, v in SPEC_DEFAULTS.items() if k not in row})
             row["planners"] = json.loads(row["planners"])
             conditions = self._query(
                 "SELECT name, overrides, scenario FROM conditions WHERE spec_hash = ? "
@@ -227,8 +254,15 @@ class ResultsStore:
     def episodes(
         self, spec_hash: str | None = None, columns: Iterable[str] | None = None
     ) -> list[dict[str, Any]]:
-        """Stored episodes as dicts (blob columns decoded to arrays), in a stable order."""
-        selected = ", ".join(columns) if columns else "*"
+        """Stored episodes as dicts (blob columns decoded to arrays), in a stable order; a
+        column an older store lacks reads as its default."""
+        have = self._columns["episodes"]
+        if columns:
+            wanted = list(columns)
+            selected = ", ".join(c for c in wanted if c in have)
+        else:
+            wanted, selected = list(EPISODE_DEFAULTS), "*"
+        missing = [c for c in wanted if c not in have]
         where, params = ("WHERE spec_hash = ?", (spec_hash,)) if spec_hash else ("", ())
         rows = self._query(
             f"SELECT {selected} FROM episodes {where} "
@@ -236,6 +270,8 @@ class ResultsStore:
             params,
         )
         for row in rows:
+            for name in missing:
+                row[name] = EPISODE_DEFAULTS[name]
             for name in ARRAY_TYPES.keys() & row.keys():
                 row[name] = decode_array(name, row[name])
         return rows

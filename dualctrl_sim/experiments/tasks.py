@@ -55,6 +55,7 @@ def run_task(task: EpisodeTask) -> dict[str, Any]:
             "ukf_diverged": int(summary["ukf_diverged"]),
             "ukf_param_diverged": int(summary["ukf_param_diverged"]),
             "out_of_bound_fraction": summary["out_of_bound_fraction"],
+            "success": int(summary["success"]),
             "final_position_error": summary["final_position_error"],
             "planner_fallbacks": summary["planner_fallbacks"],
             "ukf_repairs": summary["ukf_repairs"],
