@@ -12,7 +12,9 @@ A spec file has four tables::
 
 Each episode's seed derives from (sweep seed, condition name, trial) only, so a result does
 not depend on the planner, on the worker that ran it or on the order of the tasks, and every
-planner of a condition faces the same worlds (common random numbers).
+planner of a condition faces the same worlds (common random numbers). A spec built with
+``shared_worlds`` (stress tests, tuning) leaves the condition out, so that trial ``k`` is
+the same world in every condition as well.
 """
 
 from __future__ import annotations
@@ -76,6 +78,9 @@ class SweepSpec:
     paper_figure: str = ""
     time_domain: str = ""
     kind: str = "sweep"  # sweep | stress | tuning: how the report shows it
+    # True: trial k is the same world in every condition (its seed ignores the condition's
+    # name), so conditions are compared on common random numbers too.
+    shared_worlds: bool = False
 
     @property
     def spec_hash(self) -> str:
@@ -83,13 +88,15 @@ class SweepSpec:
         that differ from the defaults (so a scenario field added later, at a default that
         keeps the old behaviour, leaves existing stores valid)."""
         defaults = Scenario().to_dict()
-        content = {
+        content: dict[str, Any] = {
             "seed": self.seed,
             "conditions": [
                 [c.name, {k: v for k, v in c.scenario.to_dict().items() if v != defaults[k]}]
                 for c in self.conditions
             ],
         }
+        if self.shared_worlds:  # only when set, so the hashes of older stores stay valid
+            content["shared_worlds"] = True
         text = json.dumps(content, sort_keys=True, default=str)
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
@@ -98,8 +105,9 @@ class SweepSpec:
         digest = self.spec_hash
         out = []
         for condition in self.conditions:
+            world = "" if self.shared_worlds else condition.name
             for trial in range(self.trials):
-                seed = episode_seed(self.seed, condition.name, trial)
+                seed = episode_seed(self.seed, world, trial)
                 scenario = condition.scenario.replace(seed=seed)
                 for planner in self.planners:
                     out.append(EpisodeTask(digest, planner, condition.name, trial, seed, scenario))
