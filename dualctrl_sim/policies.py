@@ -7,16 +7,19 @@ import importlib
 from collections.abc import Callable
 from dataclasses import dataclass
 
+import numpy as np
+
 from dualctrl_sim.model import N_INPUT, N_STATE
 from dualctrl_sim.problem import BoxPushProblem
 from dualctrl_sim.scenario import ConfigError, Scenario
 from planners.actions import diagonal_actions, mixed_actions, mpc_actions, uniform_actions
 from planners.base import Planner
+from planners.bounding import bounded_actions
 from planners.leaf_values import immediate_reward_value, rollout_value_estimate
 from planners.mcts import MCTSPlanner
 from planners.mpc import MPCPlanner, MPCSettings
 from planners.qmdp import QMDPPlanner
-from planners.tree_search import TreeSearchPlanner
+from planners.tree_search import Plugin, TreeSearchPlanner
 
 
 @dataclass(frozen=True)
@@ -41,13 +44,22 @@ def _tree(
     """A tree planner as in the paper: new actions random in the input box (as
     ``tree_random_actions`` says), or with probability ``tree_mpc_probability`` MPC's at a
     hyperstate sampled from the node's belief; leaves valued by ``tree_leaf_value`` (a
-    rollout follows the random proposal)."""
+    rollout follows the random proposal). With ``tree_bounding`` the probabilistic bounding
+    heuristic filters those proposals (as the authors' code did)."""
     scenario = problem.scenario
     settings = scenario.search_settings()
     model = problem.tree_model()
     random = diagonal_actions() if scenario.tree_random_actions == "diagonal" else uniform_actions()
     mpc = mpc_actions(N_STATE, N_INPUT, scenario.mpc_horizon)
     actions = mixed_actions(random, mpc, scenario.tree_mpc_probability)
+    counters = {}
+    if scenario.tree_bounding:
+        actions = _bounding(problem, actions)
+        bound_counts = actions.params[-1]  # [calls, accepted, exhausted]
+        counters = {
+            "bound_accepted": lambda: int(bound_counts[1]),
+            "bound_exhausted": lambda: int(bound_counts[2]),
+        }
     if scenario.tree_leaf_value == "rollout":
         value = rollout_value_estimate(model, random, settings.discount)
     else:
@@ -57,8 +69,28 @@ def _tree(
     planner.counters = {
         "mpc_proposals": lambda: int(counts[0]),
         "mpc_proposal_failures": lambda: int(counts[1]),
-    }
+    } | counters
     return planner
+
+
+def _bounding(problem: BoxPushProblem, candidates: Plugin) -> Plugin:
+    """The bounding heuristic on ``candidates``: the norm of the next positions and
+    velocities within ``state_bound`` at ``tree_bound_confidence``, the belief's samples
+    truncated at the parameter bounds, the process noise on the state as the noise."""
+    scenario = problem.scenario
+    free = np.full(N_STATE, np.inf)
+    return bounded_actions(
+        candidates,
+        bounded=np.arange(N_STATE),
+        lower=np.concatenate([-free, scenario.param_lower]),
+        upper=np.concatenate([free, scenario.param_upper]),
+        noise_cov=scenario.process_cov()[:N_STATE, :N_STATE],
+        bound=scenario.state_bound,
+        confidence=scenario.tree_bound_confidence,
+        max_actions=scenario.tree_bound_actions,
+        samples=scenario.tree_bound_samples,
+        fallback=scenario.tree_bound_fallback,
+    )
 
 
 POLICIES: dict[str, Callable[[BoxPushProblem], PolicySetup]] = {

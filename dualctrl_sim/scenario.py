@@ -36,6 +36,7 @@ RANDOM_ACTIONS = ("independent", "diagonal")
 # (the paper: "drawn from N(1, 0.5)"; the filter starts at the prior mean), or the filter's
 # estimate (the authors' code: the truth starts at the prior mean, all ones).
 INITIAL_DRAWS = ("truth", "estimate")
+BOUND_FALLBACKS = ("last", "smallest")  # planners.bounding.FALLBACKS
 
 
 class ConfigError(ValueError):
@@ -116,6 +117,7 @@ class Scenario:
     tree_bound_confidence: float = 0.95
     tree_bound_actions: int = 50
     tree_bound_samples: int = 1000
+    tree_bound_fallback: str = "last"  # no candidate accepted: the last (paper) or "smallest"
 
     # MuJoCo truth: the scene and its mismatch knobs (docs/FIDELITY.md; each off by default,
     # which is the paper's physics).
@@ -381,6 +383,11 @@ def _validate(s: Scenario) -> None:
         raise ConfigError(
             f"tree_random_actions: expected one of {list(RANDOM_ACTIONS)}, "
             f"got {s.tree_random_actions!r}"
+        )
+    if s.tree_bound_fallback not in BOUND_FALLBACKS:
+        raise ConfigError(
+            f"tree_bound_fallback: expected one of {list(BOUND_FALLBACKS)}, "
+            f"got {s.tree_bound_fallback!r}"
         )
     if s.initial_draw not in INITIAL_DRAWS:
         raise ConfigError(

@@ -1,0 +1,143 @@
+"""The report's reproduction of the paper's Table II: a tree planner with and without the
+probabilistic bounding heuristic at several desired state bounds, as percent of steps
+outside the bound and total reward, beside the paper's values, with the heuristic's cost
+in decision time."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+if TYPE_CHECKING:  # the report imports this module
+    from dualctrl_sim.experiments.report import Group, Sweep
+
+
+def write_bounding_figure(sweep: Sweep, table: dict[str, Any], out: Path) -> Path:
+    """``bounding_<slug>.png``: percent of steps outside the bound and median total reward
+    against the desired bound, without and with the heuristic, per planner; the paper's
+    percentages beside ours (its rewards are on another scale, so they are left out)."""
+    from dualctrl_sim.experiments.claims import mean_sem
+    from dualctrl_sim.experiments.report import _colour, _figure, _save
+
+    settings = {c["name"]: c["scenario"] for c in sweep.spec["conditions"]}
+    bounds = sorted({s["state_bound"] for s in settings.values()})
+    fig, (outside, reward) = _figure(11.0, 2)
+    for index, planner in enumerate(sweep.planners):
+        colour = _colour(planner, index)
+        for on, style, label in ((False, ":", "without"), (True, "-", "with heuristic")):
+            percents, sems, medians = [], [], []
+            for bound in bounds:
+                mask = _mask(sweep, settings, planner, bound, on)
+                mean, sem, _ = mean_sem(sweep.cols["out_of_bound_fraction"][mask & sweep.ok])
+                group = _group(sweep, settings, planner, bound, on)
+                percents.append(mean * 100)
+                sems.append(sem * 100)
+                medians.append(group.median if group else np.nan)
+            name = f"{planner}, {label}"
+            outside.errorbar(bounds, percents, yerr=sems, color=colour, ls=style, marker="o",
+                             capsize=3, label=name)  # fmt: skip
+            reward.plot(bounds, medians, color=colour, ls=style, marker="o", label=name)
+    for key, label in (("percent_outside", "paper: MCTS"),
+                       ("percent_outside_heuristic", "paper: MCTS heuristic")):  # fmt: skip
+        style = "-" if "heuristic" in key else ":"
+        outside.plot(table["bounds"], table[key], color="grey", ls=style, marker="s", label=label)
+    outside.set(xlabel="desired state bound", ylabel="% of steps outside the bound",
+                title="steps outside the bound (mean ± SEM)")  # fmt: skip
+    reward.set(xlabel="desired state bound", ylabel="total reward (median)",
+               title="total reward (median over episodes)")  # fmt: skip
+    for ax in (outside, reward):
+        ax.set_xticks(bounds)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    return _save(fig, out / f"bounding_{sweep.slug}.png")
+
+
+def _mask(
+    sweep: Sweep, settings: dict[str, dict[str, Any]], planner: str, bound: float, on: bool
+) -> np.ndarray:
+    """The episodes of one (planner, bound, heuristic on or off); none if not in the store."""
+    condition = _condition(settings, bound, on)
+    if condition not in sweep.conditions or planner not in sweep.planners:
+        return np.zeros(len(sweep.rows), dtype=bool)
+    return sweep.group(sweep.conditions.index(condition), sweep.planners.index(planner))
+
+
+def bounding_section(sweep: Sweep, table: dict[str, Any]) -> list[str]:
+    """Markdown: per planner, one row per desired bound with the percent of steps outside
+    it without and with the heuristic (ours and the paper's), the rewards, and the median
+    decision times."""
+    from dualctrl_sim.experiments.report import _table
+
+    settings = {c["name"]: c["scenario"] for c in sweep.spec["conditions"]}
+    paper = dict(zip(table["bounds"], range(len(table["bounds"])), strict=True))
+    parts = [
+        f'### The paper\'s Table II ("{table["caption"]}")',
+        f"![steps outside the bound, {sweep.spec['name']}](bounding_{sweep.slug}.png)",
+        "Percent of steps after which the true state's norm (positions and velocities) is "
+        "beyond the desired bound, mean ± SEM over episodes; total reward mean ± SEM (median "
+        "in brackets); median decision time. The paper's rewards are on another scale than "
+        "ours (docs/FIDELITY.md): compare the percentages and the direction of the rewards.",
+    ]
+    for planner in sweep.planners:
+        rows = []
+        for bound in sorted({s["state_bound"] for s in settings.values()}, reverse=True):
+            off = _group(sweep, settings, planner, bound, False)
+            on = _group(sweep, settings, planner, bound, True)
+            i = paper.get(bound)
+            rows.append([
+                f"{bound:g}",
+                _percent(sweep, settings, planner, bound, False),
+                _paper(table["percent_outside"], i, "%"),
+                _percent(sweep, settings, planner, bound, True),
+                _paper(table["percent_outside_heuristic"], i, "%"),
+                _reward(off), _reward(on), _paper(table["reward_heuristic"], i, ""),
+                _milliseconds(off), _milliseconds(on),
+            ])  # fmt: skip
+        header = [
+            "bound", "outside, without", "paper", "outside, with heuristic", "paper",
+            "reward without", "reward with heuristic", "paper (with)",
+            "decision ms, without", "decision ms, with",
+        ]  # fmt: skip
+        parts.append(f"`{planner}`:\n\n" + _table(header, rows))
+    return parts
+
+
+def _condition(settings: dict[str, dict[str, Any]], bound: float, on: bool) -> str | None:
+    """The condition at this desired bound with the heuristic on or off."""
+    for name, scenario in settings.items():
+        if scenario["state_bound"] == bound and bool(scenario.get("tree_bounding")) == on:
+            return name
+    return None
+
+
+def _group(
+    sweep: Sweep, settings: dict[str, dict[str, Any]], planner: str, bound: float, on: bool
+) -> Group | None:
+    return sweep.groups.get((_condition(settings, bound, on), planner))
+
+
+def _percent(
+    sweep: Sweep, settings: dict[str, dict[str, Any]], planner: str, bound: float, on: bool
+) -> str:
+    """Mean ± SEM over the finished episodes of their percent of steps out of bound."""
+    from dualctrl_sim.experiments.claims import mean_sem
+
+    mask = _mask(sweep, settings, planner, bound, on)
+    mean, sem, n = mean_sem(sweep.cols["out_of_bound_fraction"][mask & sweep.ok] * 100)
+    return "-" if n == 0 else f"{mean:.1f}% ± {sem:.1f}"
+
+
+def _reward(g: Group | None) -> str:
+    if g is None or g.n == 0:
+        return "-"
+    return f"{g.mean:.0f} ± {g.sem:.0f} ({g.median:.0f})"
+
+
+def _milliseconds(g: Group | None) -> str:
+    return "-" if g is None or np.isnan(g.decision_ms_median) else f"{g.decision_ms_median:.1f}"
+
+
+def _paper(values: list[float], index: int | None, unit: str) -> str:
+    return "-" if index is None else f"{values[index]:g}{unit}"
