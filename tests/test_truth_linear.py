@@ -54,3 +54,18 @@ def test_same_rng_same_world():
         truth.reset(np.random.default_rng(7), xi0)
         runs.append([truth.step(np.array([1.0, 0.0, 0.0])) for _ in range(5)])
     np.testing.assert_array_equal(np.array(runs[0]), np.array(runs[1]))
+
+
+@pytest.mark.parametrize("truth_kind", ["linear", "mujoco"])
+def test_sensor_noise_leaves_the_worlds_drift_as_it_was(truth_kind):
+    # Noisy sensors draw from a stream of their own, so a world with the sensor-noise knob
+    # on is the same world (the same drift) as without it: stress tests compare like with like.
+    states = {}
+    for meas_noise in (0.0, 1e-2):
+        s = Scenario(truth=truth_kind, process_noise=0.01, meas_noise=meas_noise)
+        truth = make_truth(s)
+        truth.reset(np.random.default_rng(3), s.draw_initial_hyperstate(np.random.default_rng(0)))
+        observations = [truth.step(np.array([0.5, -0.5, 0.1])) for _ in range(20)]
+        states[meas_noise] = (truth.state(), np.array(observations))
+    np.testing.assert_array_equal(states[0.0][0], states[1e-2][0])
+    assert not np.allclose(states[0.0][1], states[1e-2][1])

@@ -21,10 +21,13 @@ class LinearTruth:
         self._meas_std = np.sqrt(scenario.meas_noise)
         self._xi = np.zeros(11)
         self._rng = np.random.default_rng(0)
+        self._sensor_rng = self._rng
 
     def reset(self, rng: np.random.Generator, initial: np.ndarray) -> None:
-        """Start from ``initial``; ``rng`` drives the process and sensor noise."""
+        """Start from ``initial``; ``rng`` drives the process noise, and a child of it
+        (spawned, so the drift's draws stay the same) the sensor noise."""
         self._rng = rng
+        self._sensor_rng = rng.spawn(1)[0]
         self._xi = np.array(initial, dtype=float)
 
     def step(self, u: np.ndarray) -> np.ndarray:
@@ -34,7 +37,7 @@ class LinearTruth:
         self._xi = self._noise.perturb(stepped, self._rng)
         z = h_compiled(self._xi, u)
         if self._meas_std > 0.0:
-            z += self._meas_std * self._rng.standard_normal(z.size)
+            z += self._meas_std * self._sensor_rng.standard_normal(z.size)
         return z
 
     def state(self) -> np.ndarray:

@@ -116,6 +116,7 @@ class MujocoTruth:
         self._bias = scenario.mujoco_sensor_bias
         self._push_only = scenario.mujoco_push_only
         self._rng = np.random.default_rng(0)
+        self._sensor_rng = self._rng
         self._steps = 0
         model = self.model
         self._box = model.body(BOX_BODY).id
@@ -139,8 +140,10 @@ class MujocoTruth:
 
     def reset(self, rng: np.random.Generator, initial: np.ndarray) -> None:
         """Start from the true hyperstate ``initial`` at rest in the scene (lagged inputs at
-        zero); ``rng`` drives the drift and the sensor noise."""
+        zero); ``rng`` drives the drift, and a child of it (spawned, so the drift's draws stay
+        the same whether the sensors are noisy or not) the sensor noise."""
         self._rng = rng
+        self._sensor_rng = rng.spawn(1)[0]
         self._steps = 0
         mujoco.mj_resetData(self.model, self.data)
         self._write(np.asarray(initial, dtype=float))
@@ -159,7 +162,7 @@ class MujocoTruth:
         mujoco.mj_forward(self.model, self.data)
         z = self.data.sensordata[self._observed] + self._bias
         if self._meas_std > 0.0:
-            z += self._meas_std * self._rng.standard_normal(N_OBS)
+            z += self._meas_std * self._sensor_rng.standard_normal(N_OBS)
         return z
 
     def state(self) -> np.ndarray:
