@@ -1,6 +1,6 @@
 """The ``dualctrl`` command line: ``run`` one episode, ``render`` its video, measure the
-``model-error`` against a world, ``sweep`` planners over conditions into a results store and
-``report`` on it, ``bench`` the hot paths.
+``model-error`` against a world, ``sweep`` planners over conditions into a results store (or
+``stress`` them with every mismatch knob) and ``report`` on it, ``bench`` the hot paths.
 
 Errors a user can cause end with one line on stderr and exit code 2, and nothing written.
 """
@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any, NoReturn
 
 from dualctrl_sim.experiments import commands as experiment_commands
+from dualctrl_sim.experiments import tune_cli
 from dualctrl_sim.scenario import ConfigError, Scenario, build_scenario, load_toml
 from dualctrl_sim.truth.knobs import KNOBS, parse_knobs
 
@@ -40,7 +41,13 @@ SCENARIO_OPTIONS = {
     "k_state": "tree_k_state",
     "discount": "tree_discount",
     "time_budget_ms": "tree_time_budget_ms",
+    "bound": "state_bound",
+    "confidence": "tree_bound_confidence",
+    "bound_actions": "tree_bound_actions",
+    "bound_samples": "tree_bound_samples",
+    "bound_fallback": "tree_bound_fallback",
 }
+TREE_PLANNERS = ("mcts", "qmdp")
 
 
 class _Parser(argparse.ArgumentParser):
@@ -104,6 +111,32 @@ def build_parser() -> argparse.ArgumentParser:
     tree.add_argument(
         "--time-budget-ms", type=float, help="wall-clock cap per decision in ms (none)"
     )
+    bounding = run.add_argument_group(
+        "probabilistic bounding heuristic (mcts, qmdp; the paper's Algorithm 2; off by default)"
+    )
+    bounding.add_argument(
+        "--bound",
+        type=float,
+        help="turn the heuristic on: keep the norm of the next positions and velocities "
+        "within this bound (also the bound of the out-of-bound fraction; default 5)",
+    )
+    bounding.add_argument(
+        "--confidence", type=float, help="confidence of the bound, 1 - alpha (0.95)"
+    )
+    bounding.add_argument(
+        "--bound-actions", type=int, help="candidate actions tried per proposal, n_u (50)"
+    )
+    bounding.add_argument(
+        "--bound-samples",
+        type=int,
+        help="points of the belief's confidence ellipsoid per proposal, n_b (1000)",
+    )
+    bounding.add_argument(
+        "--bound-fallback",
+        choices=["last", "smallest"],
+        help="when no candidate meets the bound: the last one (the paper) or the one of "
+        "smallest bound (default: last)",
+    )
     run.add_argument(
         "--out",
         type=Path,
@@ -149,6 +182,7 @@ def build_parser() -> argparse.ArgumentParser:
     error.add_argument("--json", type=Path, help="also write the rows as JSON")
 
     experiment_commands.add_parsers(sub)
+    tune_cli.add_parser(sub)
 
     bench = sub.add_parser("bench", help="micro-benchmarks of the UKF, MPC and model")
     bench.add_argument("--json", type=Path, help="also write the results as a flat JSON object")
@@ -213,6 +247,8 @@ def _scenario_from_args(
             for key in ("reward_position", "reward_velocity", "reward_input", "reward_preset"):
                 values.pop(key, None)
         values[field_name] = value
+    if getattr(args, "bound", None) is not None:
+        values["tree_bounding"] = True
     return build_scenario(values)
 
 
@@ -262,6 +298,9 @@ def _run(args: argparse.Namespace) -> None:
         fail(f"--episode must be non-negative, got {args.episode}")
     scenario = _scenario_from_args(args)
     _check_knobs_apply(args.knob, scenario)
+    if scenario.tree_bounding and args.planner not in TREE_PLANNERS:
+        fail(f"the bounding heuristic acts on tree planners ({', '.join(TREE_PLANNERS)}), "
+             f"not on {args.planner}")  # fmt: skip
     try:
         tree_steps = parse_tree_steps(args.tree_steps, scenario.steps)
     except ValueError as exc:
@@ -408,7 +447,9 @@ def main(argv: list[str] | None = None) -> int:
             "model-error": _model_error,
             "bench": _bench,
             "sweep": experiment_commands.sweep_command,
+            "stress": experiment_commands.stress_command,
             "report": experiment_commands.report_command,
+            "tune": tune_cli.tune_command,
         }
         code = commands[args.command](args)
     except ConfigError as exc:

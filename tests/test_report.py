@@ -135,9 +135,14 @@ def test_the_printed_command_reproduces_an_episode(report, store_path, tmp_path)
     assert summary["total_reward"] == pytest.approx(match["total_reward"], rel=1e-9)
 
 
-def test_paper_values_cover_both_figures():
+def test_paper_values_cover_both_figures_and_table_ii():
     paper = tomllib.loads(PAPER_VALUES.read_text())
-    assert set(paper["figures"]) == set(PAPER_FIGURES)
+    assert set(paper["figures"]) | set(paper["tables"]) == set(PAPER_FIGURES)
+    table = paper["tables"]["bounding"]
+    assert table["bounds"] == [6.0, 5.0, 4.0]
+    assert table["percent_outside"] == [2.5, 6.3, 27.3]
+    assert table["percent_outside_heuristic"] == [0.5, 2.2, 11.3]
+    assert table["reward_heuristic"] == [-147.0, -153.3, -181.6]
     for figure in paper["figures"].values():
         assert figure["axis"] in ("process_noise", "param_lower_bound")
         for values in figure["planners"].values():

@@ -240,3 +240,40 @@ def test_store_refuses_other_files(tmp_path):
     connection.close()
     with pytest.raises(ConfigError, match="schema 99"):
         ResultsStore(newer)
+
+
+def test_shared_worlds_make_trial_k_one_world_in_every_condition(tmp_path):
+    plain = load_spec(write_spec(tmp_path, SPEC.format(planners='["mpc"]')))
+    text = SPEC.format(planners='["mpc"]').replace("trials = 4", "trials = 4\nshared_worlds = true")
+    shared = load_spec(write_spec(tmp_path, text, "shared.toml"))
+    assert shared.shared_worlds and shared.spec_hash != plain.spec_hash
+    seeds = {}
+    for task in shared.tasks():
+        seeds.setdefault(task.trial, set()).add(task.seed)
+    assert all(len(s) == 1 for s in seeds.values()) and len(seeds) == 4
+    assert len({t.seed for t in plain.tasks()}) > 4  # without: each condition its own
+    bad = text.replace("shared_worlds = true", 'shared_worlds = "yes"')
+    with pytest.raises(ConfigError, match="shared_worlds: expected true or false"):
+        load_spec(write_spec(tmp_path, bad, "bad.toml"))
+
+
+def test_a_schema_1_store_reads_with_defaults_and_is_migrated_when_written(tmp_path):
+    path = tmp_path / "old.sqlite"
+    with ResultsStore(path) as store:
+        store.register(load_spec(write_spec(tmp_path, SPEC.format(planners='["mpc"]'))))
+        store.add_episode(_row())
+    connection = sqlite3.connect(path)  # what a store written before schema 2 looks like
+    connection.execute("ALTER TABLE specs DROP COLUMN kind")
+    connection.execute("ALTER TABLE episodes DROP COLUMN success")
+    connection.execute("PRAGMA user_version=1")
+    connection.commit()
+    connection.close()
+    with ResultsStore(path, create=False) as store:
+        assert store.specs()[0]["kind"] == "sweep"
+        assert store.episodes("h")[0]["success"] is None
+        assert store.episodes("h", columns=["trial", "success"]) == [{"trial": 0, "success": None}]
+    with ResultsStore(path) as store:
+        assert store.add_episode(_row(trial=1, success=1))
+        assert [e["success"] for e in store.episodes("h")] == [None, 1]
+    version = sqlite3.connect(path).execute("PRAGMA user_version").fetchone()[0]
+    assert version == 2

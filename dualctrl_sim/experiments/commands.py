@@ -1,5 +1,6 @@
-"""The ``dualctrl sweep`` and ``dualctrl report`` commands (parsers and handlers); user
-errors are raised as ConfigError, which the CLI turns into one line and exit code 2."""
+"""The ``dualctrl sweep``, ``dualctrl stress`` and ``dualctrl report`` commands (parsers and
+handlers); user errors are raised as ConfigError, which the CLI turns into one line and
+exit code 2."""
 
 from __future__ import annotations
 
@@ -8,33 +9,45 @@ import os
 import sys
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from dualctrl_sim.experiments.executors import BACKENDS, check_options
 
+if TYPE_CHECKING:
+    from dualctrl_sim.experiments.spec import SweepSpec
+
 EXIT_FAILED_EPISODES = 1
+STRESS_DESCRIPTION = (
+    "Run a stress spec's episodes into a results store, as `dualctrl sweep` does (resumable: "
+    "the same command again runs only the missing episodes; Ctrl-C keeps the finished "
+    "ones; an episode that fails with an error is not stored, and the command exits with "
+    "code 1). The conditions are the nominal MuJoCo world (every mismatch knob off), each "
+    "knob of the spec at the spec's severities (default: mild, moderate, severe), and "
+    "optionally several knobs combined; trial k is the same world in every condition, so "
+    "each knob's cost to a planner is paired by trial. `dualctrl report --db FILE --out "
+    "DIR` then draws one degradation figure per knob and ranks the planners by how little "
+    "they degrade."
+)
 
 
 def add_parsers(sub: argparse._SubParsersAction) -> None:
-    """Add ``sweep`` and ``report`` to the CLI's subcommands."""
+    """Add ``sweep``, ``stress`` and ``report`` to the CLI's subcommands."""
     sweep = sub.add_parser(
         "sweep",
         help="run a sweep spec's episodes (planners x conditions x trials) into a results store",
     )
     sweep.add_argument("spec", type=Path, help="a sweep spec (TOML), e.g. configs/smoke.toml")
-    sweep.add_argument("--db", type=Path, required=True, help="the SQLite results store")
-    sweep.add_argument(
-        "--workers",
-        type=int,
-        default=os.cpu_count() or 1,
-        help="worker processes (default: one per core)",
+    _add_run_options(sweep)
+
+    stress = sub.add_parser(
+        "stress",
+        help="run a stress spec: each mismatch knob at each severity, on shared worlds",
+        description=STRESS_DESCRIPTION,
     )
-    sweep.add_argument(
-        "--backend", choices=BACKENDS, default="local", help="local process pool, or Ray"
+    stress.add_argument(
+        "spec", type=Path, help="a stress spec (TOML), e.g. configs/stress_quick.toml"
     )
-    sweep.add_argument(
-        "--address", help="with --backend ray: the cluster to join (default: a local instance)"
-    )
-    sweep.add_argument("--quiet", action="store_true", help="no progress bar or summary")
+    _add_run_options(stress)
 
     report = sub.add_parser(
         "report", help="a Markdown report with plots and CSV tables from a results store"
@@ -43,13 +56,50 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     report.add_argument("--out", type=Path, required=True, help="the report's folder")
 
 
+def _add_run_options(parser: argparse.ArgumentParser) -> None:
+    """The options of a command that runs a spec's episodes into a results store."""
+    parser.add_argument(
+        "--db",
+        type=Path,
+        required=True,
+        help="the SQLite results store (created if missing; episodes already in it are kept "
+        "and not run again)",
+    )
+    parser.add_argument(
+        "--workers",
+        type=int,
+        default=os.cpu_count() or 1,
+        help="worker processes (default: one per core)",
+    )
+    parser.add_argument(
+        "--backend", choices=BACKENDS, default="local", help="local process pool, or Ray"
+    )
+    parser.add_argument(
+        "--address", help="with --backend ray: the cluster to join (default: a local instance)"
+    )
+    parser.add_argument("--quiet", action="store_true", help="no progress bar or summary")
+
+
 def sweep_command(args: argparse.Namespace) -> int:
-    """Run the missing episodes of a spec; exit code 1 if any episode failed."""
+    """Run the missing episodes of a sweep spec; exit code 1 if any episode failed."""
     from dualctrl_sim.experiments.spec import load_spec
+
+    return _run_spec(load_spec(args.spec), args)
+
+
+def stress_command(args: argparse.Namespace) -> int:
+    """Run the missing episodes of a stress spec; exit code 1 if any episode failed."""
+    from dualctrl_sim.experiments.stress import load_stress_spec
+
+    return _run_spec(load_stress_spec(args.spec), args)
+
+
+def _run_spec(spec: SweepSpec, args: argparse.Namespace) -> int:
+    """Run the episodes of ``spec`` missing from the store ``args.db``, each stored as it
+    finishes (Ctrl-C keeps them); exit code 1 if any failed."""
     from dualctrl_sim.experiments.store import ResultsStore
     from dualctrl_sim.experiments.sweep import run_sweep
 
-    spec = load_spec(args.spec)
     check_options(args.workers, args.backend, args.address)
     start = time.perf_counter()
     with ResultsStore(args.db) as store:

@@ -29,6 +29,8 @@ from matplotlib.figure import Figure
 
 from dualctrl_sim.experiments import claims
 from dualctrl_sim.experiments.claims import ClaimResult, SweepRewards, mean_sem
+from dualctrl_sim.experiments.report_bounding import bounding_section, write_bounding_figure
+from dualctrl_sim.experiments.report_tuning import tuning_sections
 from dualctrl_sim.experiments.store import ResultsStore
 from dualctrl_sim.results import write_atomic
 from dualctrl_sim.scenario import ConfigError, Scenario
@@ -52,14 +54,17 @@ EPISODE_CSV = (
     "spec", "spec_hash", "planner", "condition", "trial", "seed", "status", "total_reward",
     "param_abs_error_mean", "ukf_diverged", "ukf_param_diverged", "out_of_bound_fraction",
     "final_position_error", "planner_fallbacks", "decision_ms_median", "decision_ms_max",
-    "wall_s",
+    "success", "wall_s",
 )  # fmt: skip
 SUMMARY_CSV = (
     "spec", "condition", "planner", "n", "unstable", "mean", "sem", "median", "ukf_diverged",
-    "ukf_param_diverged", "out_of_bound_fraction", "decision_ms_median",
+    "ukf_param_diverged", "out_of_bound_fraction", "decision_ms_median", "success_rate",
 )  # fmt: skip
 STORED = (*EPISODE_CSV[2:], "rewards", "param_abs_error", "decision_ms")
-NUMERIC = ("total_reward", "ukf_diverged", "ukf_param_diverged", "out_of_bound_fraction")
+NUMERIC = (
+    "total_reward", "ukf_diverged", "ukf_param_diverged", "out_of_bound_fraction",
+    "param_abs_error_mean", "success",
+)  # fmt: skip
 COMPILE_NOTE = (
     "Each worker's first tree-search decision (mcts, qmdp) includes about 10 s of Numba "
     "compilation, which is the top of those planners' ranges."
@@ -116,6 +121,8 @@ class Sweep:
 def write_report(db_path: str | Path, out_dir: str | Path) -> dict[str, Path]:
     """Write the report of every sweep in the store at ``db_path`` into ``out_dir``; returns
     the files written by name (``report`` is the Markdown file)."""
+    from dualctrl_sim.experiments.report_stress import write_stress_figures  # it imports us
+
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
         raise ConfigError(f"report folder is a file: {out}")
@@ -123,16 +130,21 @@ def write_report(db_path: str | Path, out_dir: str | Path) -> dict[str, Path]:
         if store.count() == 0:
             raise ConfigError(f"{db_path}: no episodes stored yet; run `dualctrl sweep` first")
         sweeps = _load(store)
+    tunings = [s for s in sweeps if s.spec["kind"] == "tuning"]  # one section per tuning run
+    sweeps = [s for s in sweeps if s.spec["kind"] != "tuning"]
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise ConfigError(f"cannot create the report folder {out}: {exc.strerror}") from None
     paper = tomllib.loads(PAPER_VALUES.read_text())
-    paths = {
-        "episodes": _write_csv(out / "episodes.csv", EPISODE_CSV, _episode_rows(sweeps)),
-        "summary": _write_csv(out / "summary.csv", SUMMARY_CSV, _summary_rows(sweeps)),
-    }
+    paths: dict[str, Path] = {}
+    if sweeps:  # tunings have a CSV of their own
+        paths["episodes"] = _write_csv(out / "episodes.csv", EPISODE_CSV, _episode_rows(sweeps))
+        paths["summary"] = _write_csv(out / "summary.csv", SUMMARY_CSV, _summary_rows(sweeps))
     for sweep in sweeps:
+        if sweep.spec["kind"] == "stress":  # its own figures (report_stress.py)
+            paths |= write_stress_figures(sweep, out)
+            continue
         figure = paper["figures"].get(sweep.spec["paper_figure"])
         paths[f"reward_{sweep.slug}"] = _save(
             _reward_figure(sweep, figure), out / f"reward_{sweep.slug}.png"
@@ -140,9 +152,15 @@ def write_report(db_path: str | Path, out_dir: str | Path) -> dict[str, Path]:
         paths[f"time_domain_{sweep.slug}"] = _save(
             _time_domain_figure(sweep), out / f"time_domain_{sweep.slug}.png"
         )
+        if sweep.spec["paper_figure"] == "bounding":
+            table = paper["tables"]["bounding"]
+            paths[f"bounding_{sweep.slug}"] = write_bounding_figure(sweep, table, out)
+    tuning_paths, tuning_parts = tuning_sections(tunings, out)
+    paths |= tuning_paths
     decisions = _decision_times(sweeps)
-    paths["decision_time"] = _save(_decision_figure(decisions), out / "decision_time.png")
-    text = _markdown(Path(db_path), sweeps, paper, decisions, paths)
+    if sweeps:
+        paths["decision_time"] = _save(_decision_figure(decisions), out / "decision_time.png")
+    text = _markdown(Path(db_path), sweeps, paper, decisions, paths, tuning_parts)
     paths["report"] = out / "report.md"
     write_atomic(paths["report"], lambda fh: fh.write(text.encode()))
     return paths
@@ -251,6 +269,7 @@ class Group:
     ukf_param_diverged: int
     out_of_bound_fraction: float
     decision_ms_median: float
+    success_rate: float  # over every episode, an unstable one as a failure
 
 
 def _group(sweep: Sweep, mask: np.ndarray) -> Group:
@@ -258,6 +277,8 @@ def _group(sweep: Sweep, mask: np.ndarray) -> Group:
     mean, sem, n = mean_sem(rewards)
     decisions = sweep.arrays("decision_ms", mask)
     out_of_bound = sweep.cols["out_of_bound_fraction"][mask & sweep.ok]
+    finished = sweep.cols["success"][mask & sweep.ok]  # NaN: a store older than success
+    success_rate = np.nan if np.isnan(finished).any() else float(finished.sum() / mask.sum())
     return Group(
         n=n,
         unstable=int(np.sum(mask & ~sweep.ok)),
@@ -268,6 +289,7 @@ def _group(sweep: Sweep, mask: np.ndarray) -> Group:
         ukf_param_diverged=int(np.nansum(sweep.cols["ukf_param_diverged"][mask])),
         out_of_bound_fraction=float(out_of_bound.mean()) if n else np.nan,
         decision_ms_median=float(np.median(np.concatenate(decisions))) if decisions else np.nan,
+        success_rate=success_rate,
     )
 
 
@@ -277,6 +299,7 @@ def _summary_rows(sweeps: list[Sweep]) -> list[list[Any]]:
         for (condition, planner), g in sweep.groups.items():
             stats = [g.n, g.unstable, g.mean, g.sem, g.median, g.ukf_diverged]
             stats += [g.ukf_param_diverged, g.out_of_bound_fraction, g.decision_ms_median]
+            stats.append(g.success_rate)
             rows.append([sweep.spec["name"], condition, planner, *_blank_nan(stats)])
     return rows
 
@@ -548,24 +571,35 @@ def _markdown(
     paper: dict[str, Any],
     decisions: dict[str, np.ndarray],
     paths: dict[str, Path],
+    tuning_parts: list[str],
 ) -> str:
+    from dualctrl_sim.experiments.report_stress import stress_section  # it imports us
+
     total = sum(len(s.rows) for s in sweeps)
     unstable = sum(int(np.sum(~s.ok)) for s in sweeps)
     now = datetime.now(UTC).isoformat(timespec="seconds")
-    parts = [
-        "# Dual-control benchmark report",
-        f"Store `{db}`: {total} episodes ({unstable} unstable) in {len(sweeps)} sweep(s); "
-        f"written {now}. Tables: [episodes.csv]({paths['episodes'].name}) (one row per "
-        f"episode), [summary.csv]({paths['summary'].name}) (per sweep, condition and planner). "
-        "Unstable episodes (the simulation blew up) are counted, not averaged.",
-        _counts_table(sweeps),
-    ]
+    parts = ["# Dual-control benchmark report"]
+    if sweeps:  # a store of tunings alone has only their sections
+        parts += [
+            f"Store `{db}`: {total} episodes ({unstable} unstable) in {len(sweeps)} sweep(s); "
+            f"written {now}. Tables: [episodes.csv]({paths['episodes'].name}) (one row per "
+            f"episode), [summary.csv]({paths['summary'].name}) (per sweep, condition and "
+            "planner). Unstable episodes (the simulation blew up) are counted, not averaged.",
+            _counts_table(sweeps),
+        ]
     for sweep in sweeps:
-        parts += _sweep_section(sweep, paper["figures"].get(sweep.spec["paper_figure"]))
-    parts += _decision_section(decisions, paths["decision_time"].name)
-    parts += _divergence_section(sweeps)
-    parts += _claims_section(sweeps, paper)
-    parts += _reproduce_section(sweeps)
+        if sweep.spec["kind"] == "stress":
+            parts += stress_section(sweep)
+        else:
+            parts += _sweep_section(sweep, paper["figures"].get(sweep.spec["paper_figure"]))
+        if sweep.spec["paper_figure"] == "bounding":
+            parts += bounding_section(sweep, paper["tables"]["bounding"])
+    parts += tuning_parts
+    if sweeps:
+        parts += _decision_section(decisions, paths["decision_time"].name)
+        parts += _divergence_section(sweeps)
+        parts += _claims_section(sweeps, paper)
+        parts += _reproduce_section(sweeps)
     return "\n\n".join(parts) + "\n"
 
 

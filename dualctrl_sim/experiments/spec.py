@@ -4,7 +4,7 @@ before any work, and the tasks (one per episode) they expand to.
 A spec file has four tables::
 
     [sweep]       name, seed, trials, planners; optional description, paper_figure,
-                  time_domain (the condition of the time-domain plot)
+                  time_domain (the condition of the time-domain plot), shared_worlds
     [scenario]    the base scenario: any scenario field, and ``config = "file.toml"``
                   (relative to the spec) to start from a scenario file
     [grid]        scenario field -> list of values; every combination is a condition
@@ -30,9 +30,12 @@ import numpy as np
 
 from dualctrl_sim.scenario import ConfigError, Scenario, build_scenario, load_toml, read_toml
 
-SWEEP_KEYS = {"name", "seed", "trials", "planners", "description", "paper_figure", "time_domain"}
+SWEEP_KEYS = {
+    "name", "seed", "trials", "planners", "description", "paper_figure", "time_domain",
+    "shared_worlds",
+}  # fmt: skip
 TABLES = {"sweep", "scenario", "grid", "conditions"}
-PAPER_FIGURES = ("noise", "lower_bound")
+PAPER_FIGURES = ("noise", "lower_bound", "bounding")  # two figures and Table II
 
 
 @dataclass(frozen=True)
@@ -136,22 +139,25 @@ def _parse(data: dict[str, Any], path: Path) -> SweepSpec:
     unknown = sorted(set(data) - TABLES)
     if unknown:
         raise ConfigError(f"unknown table or key {unknown[0]!r} (expected {sorted(TABLES)})")
-    sweep = _table(data, "sweep")
+    sweep = read_table(data, "sweep")
     extra = sorted(set(sweep) - SWEEP_KEYS)
     if extra:
         raise ConfigError(f"[sweep]: unknown key {extra[0]!r} (known: {sorted(SWEEP_KEYS)})")
-    name = _string(sweep, "name", required=True)
-    seed = _integer(sweep, "seed", minimum=0)
-    trials = _integer(sweep, "trials", minimum=1)
-    planners = _planners(sweep.get("planners"))
-    paper_figure = _string(sweep, "paper_figure")
+    name = read_string(sweep, "name", required=True)
+    seed = read_integer(sweep, "seed", minimum=0)
+    trials = read_integer(sweep, "trials", minimum=1)
+    planners = read_planners(sweep.get("planners"))
+    paper_figure = read_string(sweep, "paper_figure")
     if paper_figure and paper_figure not in PAPER_FIGURES:
         raise ConfigError(
             f"[sweep] paper_figure: expected one of {list(PAPER_FIGURES)}, got {paper_figure!r}"
         )
-    base = _base_scenario(_table(data, "scenario"), path)
-    conditions = _conditions(base, _table(data, "grid"), data.get("conditions", []))
-    time_domain = _string(sweep, "time_domain")
+    base = base_scenario(read_table(data, "scenario"), path)
+    conditions = build_conditions(base, read_table(data, "grid"), data.get("conditions", []))
+    time_domain = read_string(sweep, "time_domain")
+    shared_worlds = sweep.get("shared_worlds", False)
+    if not isinstance(shared_worlds, bool):
+        raise ConfigError(f"[sweep] shared_worlds: expected true or false, got {shared_worlds!r}")
     names = [c.name for c in conditions]
     if time_domain and time_domain not in names:
         raise ConfigError(f"[sweep] time_domain: no condition named {time_domain!r} in {names}")
@@ -162,55 +168,66 @@ def _parse(data: dict[str, Any], path: Path) -> SweepSpec:
         planners=planners,
         conditions=tuple(conditions),
         source=path.read_text(),
-        description=_string(sweep, "description"),
+        description=read_string(sweep, "description"),
         paper_figure=paper_figure,
         time_domain=time_domain,
+        shared_worlds=shared_worlds,
     )
 
 
-def _table(data: dict[str, Any], name: str) -> dict[str, Any]:
+def read_table(data: dict[str, Any], name: str) -> dict[str, Any]:
+    """The table ``[name]`` of a spec file (empty if absent)."""
     value = data.get(name, {})
     if not isinstance(value, dict):
         raise ConfigError(f"[{name}] must be a table")
     return value
 
 
-def _string(table: dict[str, Any], key: str, required: bool = False) -> str:
+def read_string(
+    table: dict[str, Any], key: str, required: bool = False, section: str = "sweep"
+) -> str:
+    """A string of the spec's ``[section]`` table ("" if absent and not required)."""
     value = table.get(key, "")
     if not isinstance(value, str) or (required and not value):
-        raise ConfigError(f"[sweep] {key}: expected a non-empty string, got {value!r}")
+        raise ConfigError(f"[{section}] {key}: expected a non-empty string, got {value!r}")
     return value
 
 
-def _integer(table: dict[str, Any], key: str, minimum: int) -> int:
+def read_integer(table: dict[str, Any], key: str, minimum: int, section: str = "sweep") -> int:
+    """A required integer of the spec's ``[section]`` table, at least ``minimum``."""
     if key not in table:
-        raise ConfigError(f"[sweep] {key}: missing")
+        raise ConfigError(f"[{section}] {key}: missing")
     value = table[key]
     if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
-        raise ConfigError(f"[sweep] {key}: expected an integer >= {minimum}, got {value!r}")
+        raise ConfigError(f"[{section}] {key}: expected an integer >= {minimum}, got {value!r}")
     return value
 
 
-def _planners(value: Any) -> tuple[str, ...]:
+def read_planners(value: Any, section: str = "sweep") -> tuple[str, ...]:
+    """The planner names of ``[section] planners``: known names or package.module:Class."""
     from dualctrl_sim.policies import POLICIES
 
     if not isinstance(value, list) or not value or not all(isinstance(v, str) for v in value):
-        raise ConfigError(f"[sweep] planners: expected a non-empty list of names, got {value!r}")
+        raise ConfigError(
+            f"[{section}] planners: expected a non-empty list of names, got {value!r}"
+        )
     if len(set(value)) != len(value):
-        raise ConfigError(f"[sweep] planners: listed twice in {value}")
+        raise ConfigError(f"[{section}] planners: listed twice in {value}")
     for name in value:
         if name not in POLICIES and ":" not in name:
             raise ConfigError(
-                f"[sweep] planners: unknown planner {name!r}; choose from {sorted(POLICIES)} "
+                f"[{section}] planners: unknown planner {name!r}; choose from {sorted(POLICIES)} "
                 "or give package.module:ClassName"
             )
     return tuple(value)
 
 
-def _base_scenario(table: dict[str, Any], path: Path) -> dict[str, Any]:
+def base_scenario(table: dict[str, Any], path: Path, section: str = "sweep") -> dict[str, Any]:
+    """The ``[scenario]`` table's settings, over those of its ``config`` file (relative to
+    the spec at ``path``), validated as a scenario."""
     values = dict(table)
     if "seed" in values:
-        raise ConfigError("[scenario] seed: each episode's seed is derived; set [sweep] seed")
+        raise ConfigError(f"[scenario] seed: each episode's seed is derived; set [{section}] seed")
     config = values.pop("config", None)
     if config is not None:
         if not isinstance(config, str):
@@ -220,7 +237,9 @@ def _base_scenario(table: dict[str, Any], path: Path) -> dict[str, Any]:
     return values
 
 
-def _conditions(base: dict[str, Any], grid: dict[str, Any], explicit: Any) -> list[Condition]:
+def build_conditions(base: dict[str, Any], grid: dict[str, Any], explicit: Any) -> list[Condition]:
+    """The conditions of a ``[grid]`` (every combination) and of explicit ``[[conditions]]``
+    tables over the ``base`` settings, each validated as a scenario."""
     overrides: list[tuple[str, dict[str, Any]]] = []
     for key, values in grid.items():
         if not isinstance(values, list) or not values:
