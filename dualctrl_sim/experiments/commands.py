@@ -65,6 +65,12 @@ def _add_run_options(parser: argparse.ArgumentParser) -> None:
         help="the SQLite results store (created if missing; episodes already in it are kept "
         "and not run again)",
     )
+    add_executor_options(parser)
+    parser.add_argument("--quiet", action="store_true", help="no progress bar or summary")
+
+
+def add_executor_options(parser: argparse.ArgumentParser) -> None:
+    """``--workers``, ``--backend`` and ``--address``: where a command's episodes run."""
     parser.add_argument(
         "--workers",
         type=int,
@@ -77,7 +83,6 @@ def _add_run_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--address", help="with --backend ray: the cluster to join (default: a local instance)"
     )
-    parser.add_argument("--quiet", action="store_true", help="no progress bar or summary")
 
 
 def sweep_command(args: argparse.Namespace) -> int:

@@ -22,9 +22,10 @@ from __future__ import annotations
 import hashlib
 import itertools
 import json
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 
@@ -35,6 +36,7 @@ SWEEP_KEYS = {
     "shared_worlds",
 }  # fmt: skip
 TABLES = {"sweep", "scenario", "grid", "conditions"}
+SpecT = TypeVar("SpecT")
 PAPER_FIGURES = ("noise", "lower_bound", "bounding")  # two figures and Table II
 
 
@@ -127,18 +129,31 @@ def episode_seed(sweep_seed: int, condition: str, trial: int) -> int:
 
 def load_spec(path: str | Path) -> SweepSpec:
     """Read and validate a sweep spec; every error is one ConfigError line naming the file."""
+    return load_spec_file(path, "sweep spec", _parse)
+
+
+def load_spec_file(
+    path: str | Path, what: str, parse: Callable[[dict[str, Any], Path], SpecT]
+) -> SpecT:
+    """Read the TOML spec file at ``path`` (a ``what``) and ``parse`` it; every error is one
+    ConfigError line naming the file."""
     path = Path(path)
-    data = read_toml(path, "sweep spec")
+    data = read_toml(path, what)
     try:
-        return _parse(data, path)
+        return parse(data, path)
     except ConfigError as exc:
         raise ConfigError(f"{path}: {exc}") from None
 
 
-def _parse(data: dict[str, Any], path: Path) -> SweepSpec:
-    unknown = sorted(set(data) - TABLES)
+def check_tables(data: dict[str, Any], tables: set[str]) -> None:
+    """Refuse a top-level table or key of a spec file that is not one of ``tables``."""
+    unknown = sorted(set(data) - tables)
     if unknown:
-        raise ConfigError(f"unknown table or key {unknown[0]!r} (expected {sorted(TABLES)})")
+        raise ConfigError(f"unknown table or key {unknown[0]!r} (expected {sorted(tables)})")
+
+
+def _parse(data: dict[str, Any], path: Path) -> SweepSpec:
+    check_tables(data, TABLES)
     sweep = read_table(data, "sweep")
     extra = sorted(set(sweep) - SWEEP_KEYS)
     if extra:

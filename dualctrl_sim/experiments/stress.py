@@ -30,12 +30,14 @@ from dualctrl_sim.experiments.spec import (
     SweepSpec,
     base_scenario,
     build_conditions,
+    check_tables,
+    load_spec_file,
     read_integer,
     read_planners,
     read_string,
     read_table,
 )
-from dualctrl_sim.scenario import ConfigError, Scenario, build_scenario, read_toml
+from dualctrl_sim.scenario import ConfigError, Scenario, build_scenario
 from dualctrl_sim.truth.knobs import KNOBS
 
 STRESS_KEYS = {
@@ -51,12 +53,7 @@ COMPANIONS = {"grip_timeconst": ("pusher_mass", "moderate")}
 
 def load_stress_spec(path: str | Path) -> SweepSpec:
     """Read and validate a stress spec; every error is one ConfigError line naming the file."""
-    path = Path(path)
-    data = read_toml(path, "stress spec")
-    try:
-        return _parse(data, path)
-    except ConfigError as exc:
-        raise ConfigError(f"{path}: {exc}") from None
+    return load_spec_file(path, "stress spec", _parse)
 
 
 def knob_overrides(knobs: list[str] | tuple[str, ...], severity: str) -> dict[str, Any]:
@@ -105,9 +102,7 @@ def _knob_field(name: str, level: int) -> dict[str, Any]:
 def _parse(data: dict[str, Any], path: Path) -> SweepSpec:
     if "sweep" in data and "stress" not in data:
         raise ConfigError("a sweep spec (its table is [sweep]): run it with `dualctrl sweep`")
-    unknown = sorted(set(data) - TABLES)
-    if unknown:
-        raise ConfigError(f"unknown table or key {unknown[0]!r} (expected {sorted(TABLES)})")
+    check_tables(data, TABLES)
     stress = read_table(data, "stress")
     extra = sorted(set(stress) - STRESS_KEYS)
     if extra:

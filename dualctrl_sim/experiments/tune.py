@@ -46,7 +46,9 @@ from dualctrl_sim.experiments.spec import (
     Condition,
     SweepSpec,
     base_scenario,
+    check_tables,
     episode_seed,
+    load_spec_file,
     read_integer,
     read_string,
     read_table,
@@ -54,7 +56,7 @@ from dualctrl_sim.experiments.spec import (
 from dualctrl_sim.experiments.store import ResultsStore
 from dualctrl_sim.experiments.sweep import SweepOutcome, run_sweep
 from dualctrl_sim.results import write_atomic
-from dualctrl_sim.scenario import ConfigError, Scenario, build_scenario, read_toml
+from dualctrl_sim.scenario import ConfigError, Scenario, build_scenario
 from planners.cem import (
     CrossEntropyResult,
     CrossEntropySettings,
@@ -191,18 +193,11 @@ def split_spec_name(name: str) -> tuple[str, str, int] | None:
 
 def load_tuning(path: str | Path) -> TuningSpec:
     """Read and validate a tuning spec; every error is one ConfigError line naming the file."""
-    path = Path(path)
-    data = read_toml(path, "tuning spec")
-    try:
-        return _parse(data, path)
-    except ConfigError as exc:
-        raise ConfigError(f"{path}: {exc}") from None
+    return load_spec_file(path, "tuning spec", _parse)
 
 
 def _parse(data: dict[str, Any], path: Path) -> TuningSpec:
-    unknown = sorted(set(data) - TABLES)
-    if unknown:
-        raise ConfigError(f"unknown table or key {unknown[0]!r} (expected {sorted(TABLES)})")
+    check_tables(data, TABLES)
     table = read_table(data, "tune")
     name = read_string(table, "name", required=True, section="tune")
     if not NAME.fullmatch(name):

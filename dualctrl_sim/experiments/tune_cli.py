@@ -10,7 +10,8 @@ import sys
 import time
 from pathlib import Path
 
-from dualctrl_sim.experiments.executors import BACKENDS, check_options
+from dualctrl_sim.experiments.commands import add_executor_options
+from dualctrl_sim.experiments.executors import check_options
 from dualctrl_sim.scenario import ConfigError
 
 EXIT_FAILED_EPISODES = 1
@@ -50,18 +51,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         required=True,
         help="the tuned scenario fields to write (a .toml file, written atomically)",
     )
-    tune.add_argument(
-        "--workers",
-        type=int,
-        default=os.cpu_count() or 1,
-        help="worker processes evaluating each population (default: one per core)",
-    )
-    tune.add_argument(
-        "--backend", choices=BACKENDS, default="local", help="local process pool, or Ray"
-    )
-    tune.add_argument(
-        "--address", help="with --backend ray: the cluster to join (default: a local instance)"
-    )
+    add_executor_options(tune)
     tune.add_argument(
         "--quiet",
         action="store_true",
