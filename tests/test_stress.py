@@ -327,6 +327,7 @@ def test_csvs_carry_success(tiny):
 # -- the quick spec ---------------------------------------------------------------------------
 
 
+@pytest.mark.slow  # about 40 s: run by .ci/run after the default suite
 def test_quick_stress_spec_end_to_end(tmp_path):
     spec = load_stress_spec(CONFIGS / "stress_quick.toml")
     with ResultsStore(tmp_path / "results.sqlite") as store:
