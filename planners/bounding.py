@@ -153,7 +153,10 @@ def bounded_action(params, model, mean, cov, rng):
     for attempt in range(max_actions):
         if attempt > 0:
             u = candidates(candidate_params, model, mean, cov, rng)
-        worst = _worst_norm(model, points, filled, mean, root, ball, cov, u, check, rng, limit)
+        # Stop a candidate's check once it is out: beyond the bound, or (when the smallest
+        # bound is the fallback) no better than the best so far, whose bound is then exact.
+        stop = limit if fallback == 0 else max(limit, best_bound)
+        worst = _worst_norm(model, points, filled, mean, root, ball, cov, u, check, rng, stop)
         if filled[1] == 0:
             break
         if worst <= limit:
