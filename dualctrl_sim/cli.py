@@ -1,6 +1,7 @@
 """The ``dualctrl`` command line: ``run`` one episode, ``render`` its video, measure the
 ``model-error`` against a world, ``sweep`` planners over conditions into a results store (or
-``stress`` them with every mismatch knob) and ``report`` on it, ``bench`` the hot paths.
+``stress`` them with every mismatch knob, or ``tune`` a tree planner by the cross-entropy
+method) and ``report`` on it, ``bench`` the hot paths.
 
 Errors a user can cause end with one line on stderr and exit code 2, and nothing written.
 """
