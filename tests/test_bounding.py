@@ -181,7 +181,7 @@ def test_the_report_sets_table_ii_beside_the_paper(tmp_path):
     spec = tmp_path / "bounding.toml"
     spec.write_text(
         '[sweep]\nname = "bounding"\nseed = 1\ntrials = 2\nplanners = ["mcts"]\n'
-        'paper_figure = "bounding"\n'
+        'paper_figure = "bounding"\nshared_worlds = true\n'
         "[scenario]\nsteps = 6\ntree_iterations = 20\ntree_bound_samples = 50\n"
         "param_lower_bound = 0.1\n"
         "[grid]\nstate_bound = [5.0, 4.0]\ntree_bounding = [false, true]\n"
@@ -198,5 +198,7 @@ def test_the_report_sets_table_ii_beside_the_paper(tmp_path):
     # Ours, the paper's 6.3% and 2.2% at bound 5, and the paper's heuristic reward.
     assert "| 6.3% |" in rows[0] and "| 2.2% |" in rows[0] and "-153.3" in rows[0]
     assert rows[1].count("%") == 4 and "27.3%" in rows[1]
+    # Shared worlds pair the two cells of a bound trial by trial: 2 trials each.
+    assert all(" pp (lower in " in row and " of 2) |" in row for row in rows)
     image = iio.imread(out / "bounding_bounding.png")
     assert image.ndim == 3 and image.shape[0] > 300

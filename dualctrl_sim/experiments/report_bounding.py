@@ -76,9 +76,11 @@ def bounding_section(sweep: Sweep, table: dict[str, Any]) -> list[str]:
         f'### The paper\'s Table II ("{table["caption"]}")',
         f"![steps outside the bound, {sweep.spec['name']}](bounding_{sweep.slug}.png)",
         "Percent of steps after which the true state's norm (positions and velocities) is "
-        "beyond the desired bound, mean ± SEM over episodes; total reward mean ± SEM (median "
-        "in brackets); median decision time. The paper's rewards are on another scale than "
-        "ours (docs/FIDELITY.md): compare the percentages and the direction of the rewards.",
+        "beyond the desired bound, mean ± SEM over episodes; the heuristic's change in it, "
+        "paired by trial where the two cells share their worlds (the same seed); total "
+        "reward mean ± SEM (median in brackets); median decision time. The paper's rewards "
+        "are on another scale than ours (docs/FIDELITY.md): compare the percentages and the "
+        "direction of the rewards.",
     ]
     for planner in sweep.planners:
         rows = []
@@ -92,13 +94,14 @@ def bounding_section(sweep: Sweep, table: dict[str, Any]) -> list[str]:
                 _paper(table["percent_outside"], i, "%"),
                 _percent(sweep, settings, planner, bound, True),
                 _paper(table["percent_outside_heuristic"], i, "%"),
+                _paired(sweep, settings, planner, bound),
                 _reward(off), _reward(on), _paper(table["reward_heuristic"], i, ""),
                 _milliseconds(off), _milliseconds(on),
             ])  # fmt: skip
         header = [
             "bound", "outside, without", "paper", "outside, with heuristic", "paper",
-            "reward without", "reward with heuristic", "paper (with)",
-            "decision ms, without", "decision ms, with",
+            "with - without, paired", "reward without", "reward with heuristic",
+            "paper (with)", "decision ms, without", "decision ms, with",
         ]  # fmt: skip
         parts.append(f"`{planner}`:\n\n" + _table(header, rows))
     return parts
@@ -127,6 +130,32 @@ def _percent(
     mask = _mask(sweep, settings, planner, bound, on)
     mean, sem, n = mean_sem(sweep.cols["out_of_bound_fraction"][mask & sweep.ok] * 100)
     return "-" if n == 0 else f"{mean:.1f}% ± {sem:.1f}"
+
+
+def _paired(sweep: Sweep, settings: dict[str, dict[str, Any]], planner: str, bound: float) -> str:
+    """The change in percent of steps outside the bound that the heuristic makes, over the
+    trials whose world is the same with and without it (the same seed: a spec with shared
+    worlds), mean ± SE, and in how many of them it lowered the share; "-" when no trial
+    is paired."""
+    from dualctrl_sim.experiments.claims import mean_sem
+
+    def by_trial(on: bool) -> dict[int, tuple[int, float]]:
+        mask = _mask(sweep, settings, planner, bound, on) & sweep.ok
+        return {
+            int(sweep.trial[i]): (sweep.rows[i]["seed"], sweep.cols["out_of_bound_fraction"][i])
+            for i in np.flatnonzero(mask)
+        }
+
+    off, on = by_trial(False), by_trial(True)
+    pairs = [(off[t][1], on[t][1]) for t in off.keys() & on.keys() if off[t][0] == on[t][0]]
+    if not pairs:
+        return "-"
+    change = np.array([b - a for a, b in pairs]) * 100
+    mean, se, n = mean_sem(change)
+    lower = int(np.sum(change < 0))
+    return (
+        f"{mean:+.1f} ± {se:.1f} pp (lower in {lower}, higher in {int(np.sum(change > 0))} of {n})"
+    )
 
 
 def _reward(g: Group | None) -> str:
