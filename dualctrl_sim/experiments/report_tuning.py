@@ -12,8 +12,6 @@ ends the history there.
 
 from __future__ import annotations
 
-import csv
-import io
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
@@ -30,13 +28,11 @@ from dualctrl_sim.experiments.tune import (
     cross_entropy_setup,
     split_spec_name,
 )
-from dualctrl_sim.results import write_atomic
 from planners.cem import CrossEntropyResult, CrossEntropySettings, elite_indices, search
 
 if TYPE_CHECKING:
     from dualctrl_sim.experiments.report import Sweep
 
-DPI = 110
 PAPER_MCTS = (22, 5, 12, 27)  # the paper's tuned mean for MCTS
 COLOURS = ("tab:red", "tab:blue", "tab:green", "tab:purple")
 CSV_HEADER = ("iteration", "candidate", *HYPERPARAMETERS, "score", "elite")
@@ -64,13 +60,13 @@ class TuningRun:
 def tuning_sections(sweeps: list[Sweep], out: Path) -> tuple[dict[str, Path], list[str]]:
     """Write each tuning run's figure and CSV into ``out``; return the files by name and
     the runs' Markdown sections."""
+    from dualctrl_sim.experiments.report import _save, _write_csv  # it imports us
+
     paths: dict[str, Path] = {}
     parts: list[str] = []
     for run in tuning_runs(sweeps):
-        figure = out / f"tuning_{run.slug}.png"
-        table = out / f"tuning_{run.slug}.csv"
-        write_atomic(figure, lambda fh, run=run: _figure(run).savefig(fh, format="png", dpi=DPI))
-        write_atomic(table, lambda fh, run=run: fh.write(_csv(run).encode()))
+        figure = _save(_figure(run), out / f"tuning_{run.slug}.png")
+        table = _write_csv(out / f"tuning_{run.slug}.csv", CSV_HEADER, _csv_rows(run))
         paths[f"tuning_{run.slug}"] = figure
         paths[f"tuning_{run.slug}_csv"] = table
         parts += _section(run, figure.name, table.name)
@@ -189,16 +185,14 @@ def _figure(run: TuningRun) -> Figure:
 # -- tables and text --------------------------------------------------------------------------
 
 
-def _csv(run: TuningRun) -> str:
+def _csv_rows(run: TuningRun) -> list[list[object]]:
     """One row per candidate of every retraced iteration."""
-    buffer = io.StringIO()
-    writer = csv.writer(buffer, lineterminator="\n")
-    writer.writerow(CSV_HEADER)
+    rows: list[list[object]] = []
     for k, it in enumerate(run.result.history, start=1):
         elite = set(elite_indices(it.scores, run.settings).tolist())
         for j, (candidate, score) in enumerate(zip(it.population, it.scores, strict=True)):
-            writer.writerow([k, j, *(f"{v:g}" for v in candidate), score, int(j in elite)])
-    return buffer.getvalue()
+            rows.append([k, j, *(f"{v:g}" for v in candidate), score, int(j in elite)])
+    return rows
 
 
 def _section(run: TuningRun, figure: str, table: str) -> list[str]:

@@ -92,13 +92,9 @@ class SweepSpec:
         """A short hash of the seed and of every condition's scenario, given by the fields
         that differ from the defaults (so a scenario field added later, at a default that
         keeps the old behaviour, leaves existing stores valid)."""
-        defaults = Scenario().to_dict()
         content: dict[str, Any] = {
             "seed": self.seed,
-            "conditions": [
-                [c.name, {k: v for k, v in c.scenario.to_dict().items() if v != defaults[k]}]
-                for c in self.conditions
-            ],
+            "conditions": [[c.name, changed_fields(c.scenario)] for c in self.conditions],
         }
         if self.shared_worlds:  # only when set, so the hashes of older stores stay valid
             content["shared_worlds"] = True
@@ -117,6 +113,13 @@ class SweepSpec:
                 for planner in self.planners:
                     out.append(EpisodeTask(digest, planner, condition.name, trial, seed, scenario))
         return out
+
+
+def changed_fields(scenario: Scenario) -> dict[str, Any]:
+    """The fields of ``scenario`` that differ from the defaults: what a hash of it covers,
+    so that a field added later at a default that keeps the old behaviour changes no hash."""
+    defaults = Scenario().to_dict()
+    return {k: v for k, v in scenario.to_dict().items() if v != defaults[k]}
 
 
 def episode_seed(sweep_seed: int, condition: str, trial: int) -> int:

@@ -46,6 +46,7 @@ from dualctrl_sim.experiments.spec import (
     Condition,
     SweepSpec,
     base_scenario,
+    changed_fields,
     check_tables,
     episode_seed,
     load_spec_file,
@@ -116,8 +117,6 @@ class TuningSpec:
     @cached_property
     def run(self) -> str:
         """The hash of what decides the search's path (see the module's docstring)."""
-        defaults = Scenario().to_dict()
-        scenario = self.scenario.to_dict()
         settings = self.setup.settings
         content = {
             "seed": self.setup.seed,
@@ -127,7 +126,7 @@ class TuningSpec:
             "elite": settings.elite,
             "mean": self.setup.initial.mean.tolist(),
             "cov": self.setup.initial.cov.tolist(),
-            "scenario": {k: v for k, v in scenario.items() if v != defaults[k]},
+            "scenario": changed_fields(self.scenario),
         }
         text = json.dumps(content, sort_keys=True, default=str)
         return hashlib.sha256(text.encode()).hexdigest()[:8]
