@@ -39,6 +39,33 @@ INITIAL_DRAWS = ("truth", "estimate")
 BOUND_FALLBACKS = ("last", "smallest")  # planners.bounding.FALLBACKS
 
 
+# CLI option -> scenario field, for the options that map one to one.
+SCENARIO_OPTIONS = {
+    "truth": "truth",
+    "discretisation": "discretisation",
+    "steps": "steps",
+    "seed": "seed",
+    "process_noise": "process_noise",
+    "param_lower_bound": "param_lower_bound",
+    "reward_preset": "reward_preset",
+    "horizon": "mpc_horizon",
+    "cautious_factor": "cautious_noise_factor",
+    "ukf_backend": "ukf_backend",
+    "iterations": "tree_iterations",
+    "depth": "tree_depth",
+    "exploration": "tree_exploration",
+    "k_action": "tree_k_action",
+    "k_state": "tree_k_state",
+    "discount": "tree_discount",
+    "time_budget_ms": "tree_time_budget_ms",
+    "bound": "state_bound",
+    "confidence": "tree_bound_confidence",
+    "bound_actions": "tree_bound_actions",
+    "bound_samples": "tree_bound_samples",
+    "bound_fallback": "tree_bound_fallback",
+}
+
+
 class ConfigError(ValueError):
     """A user-supplied setting is unknown or invalid (reported as one line, exit code 2)."""
 

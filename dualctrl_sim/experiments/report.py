@@ -799,7 +799,7 @@ def reproduce_command(planner: str, seed: int, condition: dict[str, Any]) -> str
     condition: its overrides and scenario): the fields the condition sets and every other
     difference from the defaults, as options where the CLI has them, the rest named for a
     ``--config`` file."""
-    from dualctrl_sim.cli import SCENARIO_OPTIONS
+    from dualctrl_sim.scenario import SCENARIO_OPTIONS
 
     options = {field: option for option, field in SCENARIO_OPTIONS.items()}
     defaults = Scenario().to_dict()
