@@ -13,18 +13,24 @@ import contextlib
 import json
 import os
 import sys
+import tomllib
 from pathlib import Path
 from typing import Any, NoReturn
 
+from dualctrl_sim.domains import Choice
 from dualctrl_sim.experiments import commands as experiment_commands
 from dualctrl_sim.experiments import tune_cli
+from dualctrl_sim.model import REWARD_PRESETS
 from dualctrl_sim.scenario import (
+    FIELDS,
+    OPTION_GROUPS,
     SCENARIO_OPTIONS,
     ConfigError,
     Scenario,
     build_scenario,
     load_toml,
 )
+from dualctrl_sim.scene import check_scene
 from dualctrl_sim.truth.knobs import KNOBS, parse_knobs
 
 EXIT_USAGE = 2
@@ -59,66 +65,15 @@ def build_parser() -> argparse.ArgumentParser:
         help="mcts, qmdp, mpc, mpc-oracle, mpc-cautious, or package.module:ClassName",
     )
     _add_world_options(run)
-    run.add_argument("--steps", type=int, help="control steps (default: 50)")
     run.add_argument(
         "--episode", type=int, default=0, help="episode index within the seed (default: 0)"
     )
     run.add_argument(
-        "--process-noise", type=float, help="process noise variance per step (default: 0.01)"
+        "--reward-preset", choices=sorted(REWARD_PRESETS), help="reward weights (default: code)"
     )
-    run.add_argument(
-        "--param-lower-bound", type=float, help="parameter truncation bound (default: 0.0625)"
-    )
-    run.add_argument(
-        "--reward-preset", choices=["code", "paper"], help="reward weights (default: code)"
-    )
-    run.add_argument("--horizon", type=int, help="MPC horizon (default: 12)")
-    run.add_argument(
-        "--cautious-factor", type=float, help="mpc-cautious process-noise inflation (default: 2)"
-    )
-    run.add_argument(
-        "--ukf-backend", choices=["fast", "filterpy"], help="UKF implementation (default: fast)"
-    )
-    tree = run.add_argument_group("tree search (mcts, qmdp; defaults: the paper's)")
-    tree.add_argument("--iterations", type=int, help="search iterations per decision (3000)")
-    tree.add_argument("--depth", type=int, help="depth limit of the tree (12)")
-    tree.add_argument("--exploration", type=float, help="UCB exploration constant c (27)")
-    tree.add_argument(
-        "--k-action", type=float, help="action widening k_a (16.85: 22 actions at 3000 visits)"
-    )
-    tree.add_argument(
-        "--k-state", type=float, help="state widening k_s (3.83: 5 beliefs at 3000 visits)"
-    )
-    tree.add_argument("--discount", type=float, help="discount factor (0.99; the code's: 0.95)")
-    tree.add_argument(
-        "--time-budget-ms", type=float, help="wall-clock cap per decision in ms (none)"
-    )
-    bounding = run.add_argument_group(
-        "probabilistic bounding heuristic (mcts, qmdp; the paper's Algorithm 2; off by default)"
-    )
-    bounding.add_argument(
-        "--bound",
-        type=float,
-        help="turn the heuristic on: keep the norm of the next positions and velocities "
-        "within this bound (also the bound of the out-of-bound fraction; default 5)",
-    )
-    bounding.add_argument(
-        "--confidence", type=float, help="confidence of the bound, 1 - alpha (0.95)"
-    )
-    bounding.add_argument(
-        "--bound-actions", type=int, help="candidate actions tried per proposal, n_u (50)"
-    )
-    bounding.add_argument(
-        "--bound-samples",
-        type=int,
-        help="points of the belief's confidence ellipsoid per proposal, n_b (1000)",
-    )
-    bounding.add_argument(
-        "--bound-fallback",
-        choices=["last", "smallest"],
-        help="when no candidate meets the bound: the last one (the paper) or the one of "
-        "smallest bound (default: last)",
-    )
+    _add_scenario_options(run, "episode")
+    _add_scenario_options(run.add_argument_group(OPTION_GROUPS["tree"]), "tree")
+    _add_scenario_options(run.add_argument_group(OPTION_GROUPS["bounding"]), "bounding")
     run.add_argument(
         "--out",
         type=Path,
@@ -180,9 +135,7 @@ def _add_world_options(
     parser.add_argument(
         "--config", type=Path, help="TOML file of scenario settings (CLI options override it)"
     )
-    parser.add_argument(
-        "--truth", help=f"ground truth: linear or mujoco (default: {truth_default})"
-    )
+    _add_field_option(parser, "truth", default=truth_default)
     parser.add_argument(
         "--knob",
         action="append",
@@ -190,14 +143,41 @@ def _add_world_options(
         metavar="NAME=VALUE",
         help="a MuJoCo mismatch knob (repeatable): " + ", ".join(KNOBS),
     )
+    parser.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="any scenario field (repeatable; VALUE in TOML syntax, a bare word as a string; "
+        "docs/fields.md lists them)",
+    )
     if model:
-        parser.add_argument(
-            "--discretisation",
-            choices=["euler", "zoh"],
-            help="the model's step: the paper's Euler step or the exact zero-order hold "
-            "(default: euler)",
-        )
-    parser.add_argument("--seed", type=int, help="scenario seed (default: 0)")
+        _add_field_option(parser, "discretisation")
+    _add_field_option(parser, "seed")
+
+
+def _add_scenario_options(parser: Any, group: str) -> None:
+    """The options of the scenario fields the table puts in ``group``."""
+    for option, name in SCENARIO_OPTIONS.items():
+        if FIELDS[name].metadata["group"] == group:
+            _add_field_option(parser, option)
+
+
+def _add_field_option(parser: Any, option: str, default: Any = None) -> None:
+    """``--option`` for the scenario field the table maps it to: its type and choices from
+    the field's domain, its help from the field's doc and default (or ``default``, where a
+    command has its own)."""
+    f = FIELDS[SCENARIO_OPTIONS[option]]
+    domain = f.metadata["domain"]
+    shown = f.default if default is None else default
+    if isinstance(shown, float):
+        shown = f"{shown:.4g}"
+    kwargs: dict[str, Any] = {"help": f"{f.metadata['doc']} (default: {shown})"}
+    if isinstance(domain, Choice):
+        kwargs["choices"] = list(domain.values)
+    elif not isinstance(f.default, str):
+        kwargs["type"] = type(f.default)
+    parser.add_argument(f"--{option.replace('_', '-')}", **kwargs)
 
 
 def _add_video_options(parser: argparse.ArgumentParser) -> None:
@@ -221,6 +201,7 @@ def _scenario_from_args(
     values: dict[str, Any] = dict(defaults or {})
     values |= load_toml(args.config) if args.config else {}
     values |= parse_knobs(args.knob)
+    values |= _parse_sets(getattr(args, "set", []))
     for option, field_name in SCENARIO_OPTIONS.items():
         value = getattr(args, option, None)
         if value is None:
@@ -232,6 +213,22 @@ def _scenario_from_args(
     if getattr(args, "bound", None) is not None:
         values["tree_bounding"] = True
     return build_scenario(values)
+
+
+def _parse_sets(items: list[str]) -> dict[str, Any]:
+    """``--set FIELD=VALUE`` options as settings: VALUE in TOML syntax (``3``, ``0.5``,
+    ``true``, ``"zoh"``, ``[1, 2]``), or else the bare text as a string."""
+    values: dict[str, Any] = {}
+    for item in items:
+        name, sep, text = item.partition("=")
+        name = name.strip()
+        if not sep or not name:
+            fail(f"--set: expected FIELD=VALUE, got {item!r}")
+        try:
+            values[name] = tomllib.loads(f"v = {text}")["v"]
+        except tomllib.TOMLDecodeError:
+            values[name] = text.strip()
+    return values
 
 
 def _check_knobs_apply(knobs: list[str], scenario: Scenario) -> None:
@@ -280,6 +277,7 @@ def _run(args: argparse.Namespace) -> None:
         fail(f"--episode must be non-negative, got {args.episode}")
     scenario = _scenario_from_args(args)
     _check_knobs_apply(args.knob, scenario)
+    check_scene(scenario.mujoco_scene)
     if scenario.tree_bounding and args.planner not in TREE_PLANNERS:
         fail(f"the bounding heuristic acts on tree planners ({', '.join(TREE_PLANNERS)}), "
              f"not on {args.planner}")  # fmt: skip

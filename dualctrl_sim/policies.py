@@ -111,6 +111,19 @@ def build_policy(name: str, scenario: Scenario) -> PolicySetup:
     problem = BoxPushProblem(scenario)
     if name in POLICIES:
         return POLICIES[name](problem)
+    cls = user_planner_class(name)
+    try:
+        planner = cls(problem)
+    except Exception as exc:
+        raise ConfigError(f"planner {name!r}: construction failed: {exc}") from None
+    if not isinstance(planner, Planner):
+        raise ConfigError(f"planner {name!r}: needs act(belief, rng) and reset() methods")
+    return PolicySetup(name, planner)
+
+
+def user_planner_class(name: str) -> type:
+    """The class a ``package.module:ClassName`` planner name names (imported now, so that a
+    name that cannot be resolved is one ConfigError before any work)."""
     if ":" not in name:
         raise ConfigError(
             f"unknown planner {name!r}; choose from {sorted(POLICIES)} "
@@ -122,12 +135,6 @@ def build_policy(name: str, scenario: Scenario) -> PolicySetup:
     except ImportError as exc:
         raise ConfigError(f"planner {name!r}: cannot import {module_name!r} ({exc})") from None
     cls = getattr(module, class_name, None)
-    if cls is None:
-        raise ConfigError(f"planner {name!r}: module {module_name!r} has no {class_name!r}")
-    try:
-        planner = cls(problem)
-    except Exception as exc:
-        raise ConfigError(f"planner {name!r}: construction failed: {exc}") from None
-    if not isinstance(planner, Planner):
-        raise ConfigError(f"planner {name!r}: needs act(belief, rng) and reset() methods")
-    return PolicySetup(name, planner)
+    if not isinstance(cls, type):
+        raise ConfigError(f"planner {name!r}: module {module_name!r} has no class {class_name!r}")
+    return cls

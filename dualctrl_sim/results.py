@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import functools
 import json
+import math
 import os
 import tempfile
 from dataclasses import dataclass
@@ -131,11 +132,24 @@ class EpisodeResult:
         """Write ``summary.json`` and ``arrays.npz`` into ``out_dir``, each atomically."""
         out_dir = Path(out_dir)
         out_dir.mkdir(parents=True, exist_ok=True)
-        summary = json.dumps(self.summary(), indent=2).encode()
+        summary = json.dumps(strict_json(self.summary()), indent=2, allow_nan=False).encode()
         paths = {"summary": out_dir / "summary.json", "arrays": out_dir / "arrays.npz"}
         write_atomic(paths["arrays"], lambda fh: np.savez_compressed(fh, **self.arrays()))
         write_atomic(paths["summary"], lambda fh: fh.write(summary))
         return paths
+
+
+def strict_json(value: Any) -> Any:
+    """``value`` with every non-finite float written as the string ``"inf"``, ``"-inf"`` or
+    ``"nan"``, so that it serialises as standard JSON (which has no such numbers): e.g. the
+    default ``tree_time_budget_ms`` (no budget) or the statistic of a filter that blew up."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return "nan" if math.isnan(value) else ("inf" if value > 0 else "-inf")
+    if isinstance(value, dict):
+        return {k: strict_json(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [strict_json(v) for v in value]
+    return value
 
 
 def write_atomic(path: Path, write) -> None:

@@ -1,4 +1,11 @@
-"""The scenario: every setting of one episode, as a validated frozen dataclass (TOML-loadable).
+"""The scenario: every setting of one episode, each defined once, as a validated frozen
+dataclass (TOML-loadable).
+
+Every field is declared with :func:`setting`: its default, its domain
+(:mod:`dualctrl_sim.domains`) and a one-line doc, and, for the settings the command line
+offers directly, the option's name and group. Validation, the command-line options and the
+field reference (``docs/fields.md``, written by ``scripts/field_reference.py``) are all
+built from these declarations.
 
 Defaults follow the paper where it says, the authors' code where the paper is silent or
 contradicts itself (see docs/FIDELITY.md). The initial-state distribution, which the paper
@@ -17,6 +24,7 @@ from typing import Any
 
 import numpy as np
 
+from dualctrl_sim.domains import Choice, ConfigError, Domain, Flag, Integer, Real, Text, Vector
 from dualctrl_sim.model import N_HYPER, N_OBS, N_PARAM, N_STATE, REWARD_PRESETS, RewardWeights
 from dualctrl_sim.ukf import BACKENDS, UKF, UKFSettings
 from planners.base import GaussianBelief
@@ -28,6 +36,8 @@ from planners.tree_search import (
     SearchSettings,
 )
 
+__all__ = ["ConfigError", "Scenario", "build_scenario", "load_toml", "read_toml"]
+
 TRUTHS = ("linear", "mujoco")
 DISCRETISATIONS = ("euler", "zoh")
 LEAF_VALUES = ("immediate", "rollout")
@@ -37,125 +47,258 @@ RANDOM_ACTIONS = ("independent", "diagonal")
 # estimate (the authors' code: the truth starts at the prior mean, all ones).
 INITIAL_DRAWS = ("truth", "estimate")
 BOUND_FALLBACKS = ("last", "smallest")  # planners.bounding.FALLBACKS
+# An episode keeps (steps + 1) 11 x 11 covariances and more per step: this many steps
+# take about 100 MB, which every machine the benchmark runs on can hold.
+MAX_STEPS = 100_000
 
-
-# CLI option -> scenario field, for the options that map one to one.
-SCENARIO_OPTIONS = {
-    "truth": "truth",
-    "discretisation": "discretisation",
-    "steps": "steps",
-    "seed": "seed",
-    "process_noise": "process_noise",
-    "param_lower_bound": "param_lower_bound",
-    "reward_preset": "reward_preset",
-    "horizon": "mpc_horizon",
-    "cautious_factor": "cautious_noise_factor",
-    "ukf_backend": "ukf_backend",
-    "iterations": "tree_iterations",
-    "depth": "tree_depth",
-    "exploration": "tree_exploration",
-    "k_action": "tree_k_action",
-    "k_state": "tree_k_state",
-    "discount": "tree_discount",
-    "time_budget_ms": "tree_time_budget_ms",
-    "bound": "state_bound",
-    "confidence": "tree_bound_confidence",
-    "bound_actions": "tree_bound_actions",
-    "bound_samples": "tree_bound_samples",
-    "bound_fallback": "tree_bound_fallback",
+# Command-line groups of the options built from the fields (in this order in --help).
+OPTION_GROUPS = {
+    "world": "the world",
+    "episode": "the episode",
+    "tree": "tree search (mcts, qmdp; defaults: the paper's)",
+    "bounding": "probabilistic bounding heuristic (mcts, qmdp; the paper's Algorithm 2; "
+    "off by default)",
 }
 
+_POSITIVE = Real(0.0, low_open=True)
+_NON_NEGATIVE = Real(0.0)
+_UNIT = Real(0.0, 1.0)
 
-class ConfigError(ValueError):
-    """A user-supplied setting is unknown or invalid (reported as one line, exit code 2)."""
+
+def setting(
+    default: Any, domain: Domain, doc: str, *, option: str | None = None, group: str = ""
+) -> Any:
+    """A scenario field: its ``default``, ``domain`` and one-line ``doc``; ``option`` names
+    its command-line option (``--option-name``) in ``group``, for the settings offered
+    there directly (every field is reachable through ``--config`` and ``--set``)."""
+    metadata = {"domain": domain, "doc": doc, "option": option, "group": group}
+    return dataclasses.field(default=default, metadata=metadata)
 
 
 @dataclass(frozen=True)
 class Scenario:
     """All settings of an episode. Noise levels are variances per step."""
 
-    seed: int = 0
-    steps: int = 50
-    dt: float = 0.1
-    # How the model turns the continuous physics into a step of dt: "euler" (the paper's
-    # explicit Euler step) or "zoh" (the exact step under a zero-order-held input).
-    discretisation: str = "euler"
-    u_max: float = 5.0
-    truth: str = "linear"
-    # Process noise variance on every hyperstate component (the paper's noise axis); the
-    # parameters drift by the same amount times ``param_drift_factor`` (paper: 1).
-    process_noise: float = 0.01
-    param_drift_factor: float = 1.0
-    # Parameter truncation: every parameter >= param_lower_bound; friction <= friction_max.
-    param_lower_bound: float = 0.0625
-    friction_max: float = 3.0
-    # Initial parameters ~ N(param_prior_mean, param_prior_var) truncated; the filter's prior.
-    param_prior_mean: float = 1.0
-    param_prior_var: float = 0.5
-    initial_draw: str = "truth"  # drawn from the prior: "truth" (the paper) or "estimate" (code)
-    # Initial physical state ~ N(init_state_mean, diag(init_state_std^2)).
-    init_state_mean: tuple[float, ...] = (1.0, 1.0, 1.0, 1.0, 1.0, 1.0)
-    init_state_std: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
-    # The filter's initial state estimate is off by N(0, belief_state_var) per component.
-    belief_state_var: float = 0.5
-    meas_noise: float = 0.0  # the truth's measurement noise variance (paper: none)
-    # The truth's parameters drift this many times faster than the filter assumes (1: as
-    # the filter assumes; a mismatch knob for either truth).
-    truth_drift_multiplier: float = 1.0
-    # The desired bound on the norm of the true state (positions and velocities); an
-    # episode's out-of-bound fraction counts the steps beyond it (the paper's Table II
-    # compares 4, 5 and 6).
-    state_bound: float = 5.0
-    # Success: the true position within goal_radius of the goal (m) after each of the last
-    # goal_hold_steps steps (the goal region reached and held).
-    goal_radius: float = 0.5
-    goal_hold_steps: int = 10
-    filter_meas_noise: float = 1e-6  # the filter's R (authors' code: 1e-6)
-    reward_position: float = REWARD_PRESETS["code"][0]
-    reward_velocity: float = REWARD_PRESETS["code"][1]
-    reward_input: float = REWARD_PRESETS["code"][2]
-    ukf_alpha: float = 0.9
-    ukf_beta: float = 2.0
-    ukf_kappa: float = 0.0
-    ukf_backend: str = "fast"
-    mpc_horizon: int = 12
-    cautious_noise_factor: float = 2.0  # mpc-cautious: the filter's process noise x factor
-    terminal_cov_trace: float = 1000.0  # a belief with a larger covariance trace is terminal
-    # Tree search (mcts, qmdp): MCTS.jl's DPW settings; defaults are the paper's tuned ones.
-    tree_iterations: int = PAPER_ITERATIONS
-    tree_depth: int = 12
-    tree_exploration: float = 27.0
-    tree_k_action: float = PAPER_K_ACTION  # 22 actions per belief after 3000 visits
-    tree_alpha_action: float = PAPER_ALPHA
-    tree_k_state: float = PAPER_K_STATE  # 5 beliefs per action after 3000 visits
-    tree_alpha_state: float = PAPER_ALPHA
-    tree_discount: float = 0.99  # the paper; the authors' code used 0.95
-    tree_time_budget_ms: float = math.inf  # wall-clock cap per decision (inf: none)
-    tree_mpc_probability: float = 0.2  # share of new actions proposed by MPC (else uniform)
-    tree_leaf_value: str = "immediate"  # immediate: R(b, 0) / (1 - discount); rollout
-    # Random proposals: each input uniform (the paper), or one number for all inputs
-    # (the authors' code: points on the input box's diagonal).
-    tree_random_actions: str = "independent"
-    # The probabilistic bounding heuristic (the paper's Algorithm 2) on the tree's new
-    # actions: accept the first of tree_bound_actions candidates whose next state's norm is
-    # within state_bound with this confidence (tree_bound_samples points of the belief's
-    # confidence ellipsoid); off by default.
-    tree_bounding: bool = False
-    tree_bound_confidence: float = 0.95
-    tree_bound_actions: int = 50
-    tree_bound_samples: int = 1000
-    tree_bound_fallback: str = "last"  # no candidate accepted: the last (paper) or "smallest"
-
-    # MuJoCo truth: the scene and its mismatch knobs (docs/FIDELITY.md; each off by default,
-    # which is the paper's physics).
-    mujoco_scene: str = ""  # an MJCF scene file; "": the bundled assets/scene.xml
-    mujoco_substeps: int = 20  # RK4 substeps per control period
-    mujoco_coulomb_friction: float = 0.0  # floor Coulomb friction coefficient
-    mujoco_pusher_mass: float = 0.0  # kg; > 0 makes the pusher a body of its own
-    mujoco_grip_timeconst: float = 0.0  # s; > 0 makes the grip a spring of this time constant
-    mujoco_push_only: float = 0.0  # share of the pulling force the contact cannot transmit
-    mujoco_actuator_lag: float = 0.0  # s; time constant of a first-order lag on the inputs
-    mujoco_sensor_bias: float = 0.0  # added to every measured channel
+    seed: int = setting(
+        0, Integer(0), "the seed every random stream of an episode derives from",
+        option="seed", group="world",
+    )  # fmt: skip
+    steps: int = setting(
+        50, Integer(1, MAX_STEPS), "control steps of an episode", option="steps", group="episode"
+    )
+    dt: float = setting(
+        0.1, Real(0.0, 1.0, low_open=True), "the control period (s); the paper's 0.1"
+    )
+    discretisation: str = setting(
+        "euler", Choice(DISCRETISATIONS),
+        "how the model steps the continuous physics over dt: the paper's explicit Euler step "
+        "or the exact step under a zero-order-held input",
+        option="discretisation", group="world",
+    )  # fmt: skip
+    u_max: float = setting(5.0, _POSITIVE, "the bound on each input's magnitude (N, N m)")
+    truth: str = setting(
+        "linear", Choice(TRUTHS), "the ground truth: the paper's model or the MuJoCo world",
+        option="truth", group="world",
+    )  # fmt: skip
+    process_noise: float = setting(
+        0.01, _NON_NEGATIVE,
+        "process noise variance per step on every hyperstate component (the paper's noise "
+        "axis)",
+        option="process_noise", group="episode",
+    )  # fmt: skip
+    param_drift_factor: float = setting(
+        1.0, _NON_NEGATIVE, "the parameters drift by process_noise times this (paper: 1)"
+    )
+    param_lower_bound: float = setting(
+        0.0625, _POSITIVE,
+        "every parameter is truncated from below at this bound (the paper's lower bound)",
+        option="param_lower_bound", group="episode",
+    )  # fmt: skip
+    friction_max: float = setting(3.0, _POSITIVE, "friction is truncated from above at this value")
+    param_prior_mean: float = setting(
+        1.0,
+        _POSITIVE,
+        "the mean of the parameters' prior N(mean, var), truncated (the filter's prior too)",
+    )
+    param_prior_var: float = setting(0.5, _POSITIVE, "the variance of the parameters' prior")
+    initial_draw: str = setting(
+        "truth", Choice(INITIAL_DRAWS),
+        "which side of the initial parameter error is drawn from the prior: the true "
+        "parameters (the paper) or the filter's estimate (the authors' code)",
+    )  # fmt: skip
+    init_state_mean: tuple[float, ...] = setting(
+        (1.0, 1.0, 1.0, 1.0, 1.0, 1.0), Vector(N_STATE, Real()),
+        "the mean of the initial physical state [px, py, ptheta, vx, vy, omega]",
+    )  # fmt: skip
+    init_state_std: tuple[float, ...] = setting(
+        (0.0, 0.0, 0.0, 0.0, 0.0, 0.0), Vector(N_STATE, _NON_NEGATIVE),
+        "the standard deviation of each initial physical state component",
+    )  # fmt: skip
+    belief_state_var: float = setting(
+        0.5,
+        _NON_NEGATIVE,
+        "the filter's initial state estimate is off by N(0, this) per component",
+    )
+    meas_noise: float = setting(
+        0.0, _NON_NEGATIVE, "the truth's measurement noise variance (paper: none)"
+    )
+    truth_drift_multiplier: float = setting(
+        1.0,
+        _NON_NEGATIVE,
+        "the truth's parameters drift this many times faster than the filter assumes",
+    )
+    state_bound: float = setting(
+        5.0, _POSITIVE,
+        "the desired bound on the true state's norm (positions and velocities): the "
+        "out-of-bound fraction and the bounding heuristic use it (Table II: 4, 5, 6); the "
+        "option --bound also turns the heuristic on",
+        option="bound", group="bounding",
+    )  # fmt: skip
+    goal_radius: float = setting(
+        0.5, _POSITIVE,
+        "success: the true position within this distance of the goal (m) after each of the "
+        "last goal_hold_steps steps",
+    )  # fmt: skip
+    goal_hold_steps: int = setting(
+        10, Integer(1, MAX_STEPS), "success: how many final steps the goal region is held"
+    )
+    filter_meas_noise: float = setting(1e-6, _POSITIVE, "the filter's measurement noise variance R")
+    reward_position: float = setting(
+        REWARD_PRESETS["code"][0], _NON_NEGATIVE,
+        "reward weight on |position| and |angle| (the authors' code: 50)",
+    )  # fmt: skip
+    reward_velocity: float = setting(
+        REWARD_PRESETS["code"][1], _NON_NEGATIVE,
+        "reward weight on |velocity| and |angular velocity| (the code: 0.3)",
+    )  # fmt: skip
+    reward_input: float = setting(
+        REWARD_PRESETS["code"][2], _NON_NEGATIVE, "reward weight on |input| (the code: 2.5)"
+    )
+    ukf_alpha: float = setting(
+        0.9, Real(0.0, 1.0, low_open=True), "the UKF's sigma-point spread alpha (Merwe)"
+    )
+    ukf_beta: float = setting(
+        2.0, _NON_NEGATIVE, "the UKF's beta (2: optimal for a Gaussian prior)"
+    )
+    ukf_kappa: float = setting(
+        0.0,
+        Real(-N_HYPER, low_open=True),
+        f"the UKF's kappa; above -{N_HYPER} so that the sigma-point weights are defined",
+    )
+    ukf_backend: str = setting(
+        "fast", Choice(BACKENDS),
+        "the episode filter's implementation: compiled, or filterpy (the reference)",
+        option="ukf_backend", group="episode",
+    )  # fmt: skip
+    mpc_horizon: int = setting(
+        12, Integer(1, 100), "the MPC horizon (steps)", option="horizon", group="episode"
+    )
+    cautious_noise_factor: float = setting(
+        2.0, _POSITIVE,
+        "mpc-cautious: the filter's process noise times this",
+        option="cautious_factor", group="episode",
+    )  # fmt: skip
+    terminal_cov_trace: float = setting(
+        1000.0,
+        _POSITIVE,
+        "a belief whose covariance trace exceeds this is terminal",
+    )
+    tree_iterations: int = setting(
+        PAPER_ITERATIONS, Integer(1, 10_000_000), "search iterations per decision",
+        option="iterations", group="tree",
+    )  # fmt: skip
+    tree_depth: int = setting(
+        12, Integer(1, 1000), "the depth limit of the tree", option="depth", group="tree"
+    )
+    tree_exploration: float = setting(
+        27.0, _NON_NEGATIVE, "the UCB exploration constant c",
+        option="exploration", group="tree",
+    )  # fmt: skip
+    tree_k_action: float = setting(
+        PAPER_K_ACTION, _POSITIVE,
+        "action widening k_a (16.85: 22 actions after 3000 visits)",
+        option="k_action", group="tree",
+    )  # fmt: skip
+    tree_alpha_action: float = setting(PAPER_ALPHA, _UNIT, "action widening exponent alpha_a")
+    tree_k_state: float = setting(
+        PAPER_K_STATE, _POSITIVE,
+        "state widening k_s (3.83: 5 beliefs after 3000 visits)",
+        option="k_state", group="tree",
+    )  # fmt: skip
+    tree_alpha_state: float = setting(PAPER_ALPHA, _UNIT, "state widening exponent alpha_s")
+    tree_discount: float = setting(
+        0.99, Real(0.0, 1.0, low_open=True, high_open=True),
+        "the discount factor (the paper: 0.99; the authors' code: 0.95)",
+        option="discount", group="tree",
+    )  # fmt: skip
+    tree_time_budget_ms: float = setting(
+        math.inf, Real(0.0, low_open=True, allow_inf=True, inf_means="no budget"),
+        "a wall-clock cap per decision (ms)", option="time_budget_ms", group="tree",
+    )  # fmt: skip
+    tree_mpc_probability: float = setting(
+        0.2, _UNIT, "the share of new actions proposed by MPC (else uniform)"
+    )
+    tree_leaf_value: str = setting(
+        "immediate", Choice(LEAF_VALUES),
+        "a new leaf's value: R(b, 0) / (1 - discount), or a random rollout to the depth",
+    )  # fmt: skip
+    tree_random_actions: str = setting(
+        "independent", Choice(RANDOM_ACTIONS),
+        "random proposals: each input uniform (the paper), or one number for all inputs "
+        "(the authors' code)",
+    )  # fmt: skip
+    tree_bounding: bool = setting(
+        False, Flag(),
+        "the probabilistic bounding heuristic (Algorithm 2) on the tree's new actions "
+        "(--bound turns it on)",
+    )  # fmt: skip
+    tree_bound_confidence: float = setting(
+        0.95, Real(0.0, 1.0, low_open=True, high_open=True),
+        "confidence of the bound, 1 - alpha", option="confidence", group="bounding",
+    )  # fmt: skip
+    tree_bound_actions: int = setting(
+        50, Integer(1, 100_000), "candidate actions tried per proposal, n_u",
+        option="bound_actions", group="bounding",
+    )  # fmt: skip
+    tree_bound_samples: int = setting(
+        1000, Integer(1, 10_000_000),
+        "points of the belief's confidence ellipsoid per proposal, n_b",
+        option="bound_samples", group="bounding",
+    )  # fmt: skip
+    tree_bound_fallback: str = setting(
+        "last", Choice(BOUND_FALLBACKS),
+        "when no candidate meets the bound: the last one (the paper) or the one of smallest "
+        "bound",
+        option="bound_fallback", group="bounding",
+    )  # fmt: skip
+    # The MuJoCo world: its scene and its mismatch knobs (each off by default, which is the
+    # paper's physics; docs/FIDELITY.md).
+    mujoco_scene: str = setting(
+        "",
+        Text("a path to an MJCF scene file, or empty"),
+        "the MuJoCo scene (world and video); empty: the bundled assets/scene.xml",
+    )
+    mujoco_substeps: int = setting(
+        20, Integer(1, 100_000), "RK4 substeps of the MuJoCo world per control period"
+    )
+    mujoco_coulomb_friction: float = setting(
+        0.0, _NON_NEGATIVE, "knob: the floor's Coulomb friction coefficient"
+    )
+    mujoco_pusher_mass: float = setting(
+        0.0, _NON_NEGATIVE, "knob: > 0 makes the pusher a body of this mass (kg)"
+    )
+    mujoco_grip_timeconst: float = setting(
+        0.0,
+        _NON_NEGATIVE,
+        "knob: > 0 makes the grip a spring of this time constant (s; needs a pusher body)",
+    )
+    mujoco_push_only: float = setting(
+        0.0, _UNIT, "knob: the share of the pulling force the contact cannot transmit"
+    )
+    mujoco_actuator_lag: float = setting(
+        0.0, _NON_NEGATIVE, "knob: time constant of a first-order lag on the inputs (s)"
+    )
+    mujoco_sensor_bias: float = setting(0.0, Real(), "knob: a bias added to every measured channel")
 
     def search_settings(self) -> SearchSettings:
         """The tree-search settings of this scenario."""
@@ -280,38 +423,22 @@ class Scenario:
 
 
 # ---------------------------------------------------------------------------------------
-# Construction from user input, with one-line errors.
+# The fields' declarations, and construction from user input with one-line errors.
 # ---------------------------------------------------------------------------------------
 
-_FIELDS = {f.name: f for f in dataclasses.fields(Scenario)}
+FIELDS: dict[str, dataclasses.Field] = {f.name: f for f in dataclasses.fields(Scenario)}
+# Command-line option -> scenario field, for the fields the command line offers directly.
+SCENARIO_OPTIONS = {f.metadata["option"]: f.name for f in FIELDS.values() if f.metadata["option"]}
 
 
-def _coerce(name: str, value: Any) -> Any:
-    """Convert a TOML/CLI value to the field's type, or raise ConfigError."""
-    default = _FIELDS[name].default
-    if isinstance(default, bool):
-        if not isinstance(value, bool):
-            raise ConfigError(f"{name}: expected true or false, got {value!r}")
-        return value
-    if isinstance(default, int):
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise ConfigError(f"{name}: expected an integer, got {value!r}")
-        return value
-    if isinstance(default, float):
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise ConfigError(f"{name}: expected a number, got {value!r}")
-        return float(value)
-    if isinstance(default, str):
-        if not isinstance(value, str):
-            raise ConfigError(f"{name}: expected a string, got {value!r}")
-        return value
-    if isinstance(default, tuple):
-        if not isinstance(value, list | tuple) or len(value) != len(default):
-            raise ConfigError(f"{name}: expected a list of {len(default)} numbers, got {value!r}")
-        if not all(isinstance(v, int | float) and not isinstance(v, bool) for v in value):
-            raise ConfigError(f"{name}: expected a list of {len(default)} numbers, got {value!r}")
-        return tuple(float(v) for v in value)
-    raise ConfigError(f"{name}: unsupported setting")  # pragma: no cover - all fields typed
+def field_domain(name: str) -> Domain:
+    """The domain of the scenario field ``name``."""
+    return FIELDS[name].metadata["domain"]
+
+
+def field_doc(name: str) -> str:
+    """The one-line doc of the scenario field ``name``."""
+    return FIELDS[name].metadata["doc"]
 
 
 def build_scenario(values: dict[str, Any]) -> Scenario:
@@ -332,12 +459,12 @@ def build_scenario(values: dict[str, Any]) -> Scenario:
             raise ConfigError(f"reward_preset and {clash[0]} both given; use one or the other")
         pos, vel, inp = REWARD_PRESETS[preset]
         values |= {"reward_position": pos, "reward_velocity": vel, "reward_input": inp}
-    unknown = sorted(set(values) - set(_FIELDS))
+    unknown = sorted(set(values) - set(FIELDS))
     if unknown:
         raise ConfigError(
-            f"unknown setting {unknown[0]!r} (known: {', '.join(sorted(_FIELDS))}, reward_preset)"
+            f"unknown setting {unknown[0]!r} (known: {', '.join(sorted(FIELDS))}, reward_preset)"
         )
-    return Scenario(**{k: _coerce(k, v) for k, v in values.items()})
+    return Scenario(**{k: field_domain(k).convert(k, v) for k, v in values.items()})
 
 
 def read_toml(path: str | Path, what: str = "config file") -> dict[str, Any]:
@@ -367,89 +494,19 @@ def load_toml(path: str | Path) -> dict[str, Any]:
 
 
 def _validate(s: Scenario) -> None:
-    def positive(name: str) -> None:
-        value = getattr(s, name)
-        if not (math.isfinite(value) and value > 0):
-            raise ConfigError(f"{name}: must be a positive number, got {value!r}")
-
-    def non_negative(name: str) -> None:
-        value = getattr(s, name)
-        if not (math.isfinite(value) and value >= 0):
-            raise ConfigError(f"{name}: must be a non-negative number, got {value!r}")
-
-    # A zero mass or inertia makes the model singular, so the lower bound must be positive.
-    for name in ("dt", "u_max", "param_prior_var", "filter_meas_noise", "ukf_alpha",
-                 "cautious_noise_factor", "terminal_cov_trace", "friction_max",
-                 "param_lower_bound", "state_bound", "goal_radius"):  # fmt: skip
-        positive(name)
-    for name in ("goal_hold_steps", "tree_bound_actions", "tree_bound_samples"):
-        if getattr(s, name) < 1:
-            raise ConfigError(f"{name}: must be at least 1, got {getattr(s, name)}")
-    if not 0 < s.tree_bound_confidence < 1:
-        raise ConfigError(
-            f"tree_bound_confidence: must be in (0, 1), got {s.tree_bound_confidence}"
-        )
-    for name in ("process_noise", "param_drift_factor", "belief_state_var",
-                 "meas_noise", "truth_drift_multiplier", "mujoco_coulomb_friction",
-                 "mujoco_pusher_mass", "mujoco_grip_timeconst", "mujoco_actuator_lag",
-                 "reward_position", "reward_velocity", "reward_input"):  # fmt: skip
-        non_negative(name)
-    if s.steps < 1:
-        raise ConfigError(f"steps: must be at least 1, got {s.steps}")
-    if s.mpc_horizon < 1:
-        raise ConfigError(f"mpc_horizon: must be at least 1, got {s.mpc_horizon}")
-    if s.seed < 0:
-        raise ConfigError(f"seed: must be non-negative, got {s.seed}")
-    try:
-        s.search_settings()
-    except ValueError as exc:
-        raise ConfigError(f"tree_{exc}") from None  # its fields are the tree_* settings
-    if not 0 <= s.tree_mpc_probability <= 1:
-        raise ConfigError(f"tree_mpc_probability: must be in [0, 1], got {s.tree_mpc_probability}")
-    if s.tree_random_actions not in RANDOM_ACTIONS:
-        raise ConfigError(
-            f"tree_random_actions: expected one of {list(RANDOM_ACTIONS)}, "
-            f"got {s.tree_random_actions!r}"
-        )
-    if s.tree_bound_fallback not in BOUND_FALLBACKS:
-        raise ConfigError(
-            f"tree_bound_fallback: expected one of {list(BOUND_FALLBACKS)}, "
-            f"got {s.tree_bound_fallback!r}"
-        )
-    if s.initial_draw not in INITIAL_DRAWS:
-        raise ConfigError(
-            f"initial_draw: expected one of {list(INITIAL_DRAWS)}, got {s.initial_draw!r}"
-        )
-    if s.tree_leaf_value not in LEAF_VALUES:
-        raise ConfigError(
-            f"tree_leaf_value: expected one of {list(LEAF_VALUES)}, got {s.tree_leaf_value!r}"
-        )
-    if not math.isfinite(s.mujoco_sensor_bias):
-        raise ConfigError(
-            f"mujoco_sensor_bias: must be a finite number, got {s.mujoco_sensor_bias}"
-        )
-    if not 0 <= s.mujoco_push_only <= 1:
-        raise ConfigError(f"mujoco_push_only: must be in [0, 1], got {s.mujoco_push_only}")
-    if s.mujoco_substeps < 1:
-        raise ConfigError(f"mujoco_substeps: must be at least 1, got {s.mujoco_substeps}")
+    """Every field in its domain, then the few rules that tie fields together."""
+    for name, f in FIELDS.items():
+        f.metadata["domain"].check(name, getattr(s, name))
+    # A zero mass or inertia makes the model singular, so the lower bound must be positive
+    # (its domain) and below the friction cap.
+    if s.param_lower_bound >= s.friction_max:
+        raise ConfigError("param_lower_bound must be below friction_max")
     if s.mujoco_grip_timeconst > 0 and s.mujoco_pusher_mass == 0:
         raise ConfigError(
             "mujoco_grip_timeconst needs mujoco_pusher_mass > 0 (a compliant grip holds a "
             "pusher body of its own)"
         )
-    if s.discretisation not in DISCRETISATIONS:
-        raise ConfigError(
-            f"discretisation: expected one of {list(DISCRETISATIONS)}, got {s.discretisation!r}"
-        )
-    if s.truth not in TRUTHS:
-        raise ConfigError(f"truth: expected one of {list(TRUTHS)}, got {s.truth!r}")
-    if s.ukf_backend not in BACKENDS:
-        raise ConfigError(f"ukf_backend: expected one of {list(BACKENDS)}, got {s.ukf_backend!r}")
-    if s.param_lower_bound >= s.friction_max:
-        raise ConfigError("param_lower_bound must be below friction_max")
-    if any(v < 0 or not math.isfinite(v) for v in s.init_state_std):
-        raise ConfigError(
-            f"init_state_std: must be non-negative numbers, got {list(s.init_state_std)}"
-        )
-    if not all(math.isfinite(v) for v in s.init_state_mean):
-        raise ConfigError(f"init_state_mean: must be finite numbers, got {list(s.init_state_mean)}")
+    try:
+        s.search_settings()
+    except ValueError as exc:  # pragma: no cover - the tree_* domains are at least as strict
+        raise ConfigError(f"tree_{exc}") from None

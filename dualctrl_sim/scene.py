@@ -77,5 +77,12 @@ def load_model(setting: str = "") -> mujoco.MjModel:
     return compile_spec(load_spec(setting), str(scene_path(setting)))
 
 
+def check_scene(setting: str) -> None:
+    """Load the scene a ``mujoco_scene`` setting names, if it names one, whatever the truth
+    (a video draws in it too): a broken scene is one ConfigError before any work."""
+    if setting:
+        load_model(setting)
+
+
 def _one_line(exc: Exception) -> str:
     return " ".join(str(exc).split())

@@ -61,7 +61,7 @@ def test_config_file_and_user_planner(tmp_path):
         (None, ["--rrd", "/proc/no/such.rrd"], "cannot write the outputs"),
         (None, ["--planner", "mcts", "--iterations", "0"], "tree_iterations: must be at least 1"),
         (None, ["--planner", "qmdp", "--discount", "1.5"], "tree_discount: must be in (0, 1)"),
-        (None, ["--time-budget-ms", "-5"], "tree_time_budget_ms: must be positive"),
+        (None, ["--time-budget-ms", "-5"], "tree_time_budget_ms: must be a positive number"),
         ("tree_leaf_value = 'mean'\n", [], "tree_leaf_value: expected one of"),
     ],
 )

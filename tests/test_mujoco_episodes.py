@@ -69,16 +69,17 @@ def test_bad_knobs_are_one_line_and_exit_2(tmp_path, args, message):
     assert not out.exists()
 
 
+@pytest.mark.parametrize("truth", ["mujoco", "linear"])  # a video draws in the scene too
 @pytest.mark.parametrize(
     "content, message",
     [(None, "mujoco_scene: no such file"), ("<mujoco><worldbody><body>", "invalid MJCF")],
 )
-def test_a_bad_scene_is_one_line_and_exit_2(tmp_path, content, message):
+def test_a_bad_scene_is_one_line_and_exit_2(tmp_path, content, message, truth):
     scene = tmp_path / "scene.xml"
     if content is not None:
         scene.write_text(content)
     cfg = tmp_path / "s.toml"
-    cfg.write_text(f'truth = "mujoco"\nmujoco_scene = "{scene}"\n')
+    cfg.write_text(f'truth = "{truth}"\nmujoco_scene = "{scene}"\n')
     out = tmp_path / "run"
     p = dualctrl("run", "--config", cfg, "--steps", "2", "--out", out)
     assert p.returncode == 2 and p.stderr.count("\n") == 1, p.stderr

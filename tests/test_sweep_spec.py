@@ -108,6 +108,14 @@ def test_config_file_in_the_scenario_table(tmp_path):
         ('[sweep]\nname = "x"\ntrials = 1\nplanners = ["mpc"]\n', "[sweep] seed: missing"),
         ('[sweep]\nname = "x"\nseed = 1\ntrials = 0\nplanners = ["mpc"]\n', "trials: expected"),
         ('[sweep]\nname = "x"\nseed = 1\ntrials = 1\nplanners = ["nope"]\n', "unknown planner"),
+        (
+            '[sweep]\nname = "x"\nseed = 1\ntrials = 1\nplanners = ["user_planner:Missing"]\n',
+            "module 'user_planner' has no class 'Missing'",
+        ),
+        (
+            '[sweep]\nname = "x"\nseed = 1\ntrials = 1\nplanners = ["no_such_module:P"]\n',
+            "cannot import 'no_such_module'",
+        ),
         ('[sweep]\nname = "x"\nseed = 1\ntrials = 1\nplanners = []\n', "planners: expected"),
         (
             '[sweep]\nname = "x"\nseed = 1\ntrials = 1\nplanners = ["mpc", "mpc"]\n',

@@ -104,8 +104,11 @@ def _run_spec(spec: SweepSpec, args: argparse.Namespace) -> int:
     finishes (Ctrl-C keeps them); exit code 1 if any failed."""
     from dualctrl_sim.experiments.store import ResultsStore
     from dualctrl_sim.experiments.sweep import run_sweep
+    from dualctrl_sim.scene import check_scene
 
     check_options(args.workers, args.backend, args.address)
+    for scene in {c.scenario.mujoco_scene for c in spec.conditions}:
+        check_scene(scene)
     start = time.perf_counter()
     with ResultsStore(args.db) as store:
         outcome = run_sweep(

@@ -222,8 +222,9 @@ def read_integer(table: dict[str, Any], key: str, minimum: int, section: str = "
 
 
 def read_planners(value: Any, section: str = "sweep") -> tuple[str, ...]:
-    """The planner names of ``[section] planners``: known names or package.module:Class."""
-    from dualctrl_sim.policies import POLICIES
+    """The planner names of ``[section] planners``: known names or package.module:Class
+    (whose class must import now)."""
+    from dualctrl_sim.policies import POLICIES, user_planner_class
 
     if not isinstance(value, list) or not value or not all(isinstance(v, str) for v in value):
         raise ConfigError(
@@ -232,11 +233,11 @@ def read_planners(value: Any, section: str = "sweep") -> tuple[str, ...]:
     if len(set(value)) != len(value):
         raise ConfigError(f"[{section}] planners: listed twice in {value}")
     for name in value:
-        if name not in POLICIES and ":" not in name:
-            raise ConfigError(
-                f"[{section}] planners: unknown planner {name!r}; choose from {sorted(POLICIES)} "
-                "or give package.module:ClassName"
-            )
+        if name not in POLICIES:
+            try:
+                user_planner_class(name)
+            except ConfigError as exc:
+                raise ConfigError(f"[{section}] planners: {exc}") from None
     return tuple(value)
 
 
