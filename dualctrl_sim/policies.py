@@ -16,10 +16,10 @@ from planners.actions import diagonal_actions, mixed_actions, mpc_actions, unifo
 from planners.base import Planner
 from planners.bounding import bounded_actions
 from planners.leaf_values import immediate_reward_value, rollout_value_estimate
-from planners.mcts import MCTSPlanner
+from planners.mcts import mcts_settings
 from planners.mpc import MPCPlanner, MPCSettings
-from planners.qmdp import QMDPPlanner
-from planners.tree_search import Plugin, TreeSearchPlanner
+from planners.qmdp import qmdp_settings
+from planners.tree_search import Plugin, SearchSettings, TreeSearchPlanner
 
 
 @dataclass(frozen=True)
@@ -39,7 +39,7 @@ def _mpc(problem: BoxPushProblem) -> MPCPlanner:
 
 
 def _tree(
-    problem: BoxPushProblem, planner_class: type[MCTSPlanner] | type[QMDPPlanner]
+    problem: BoxPushProblem, configure: Callable[[SearchSettings], SearchSettings]
 ) -> TreeSearchPlanner:
     """A tree planner as in the paper: new actions random in the input box (as
     ``tree_random_actions`` says), or with probability ``tree_mpc_probability`` MPC's at a
@@ -47,7 +47,7 @@ def _tree(
     rollout follows the random proposal). With ``tree_bounding`` the probabilistic bounding
     heuristic filters those proposals (as the authors' code did)."""
     scenario = problem.scenario
-    settings = scenario.search_settings()
+    settings = configure(scenario.search_settings())
     model = problem.tree_model()
     random = diagonal_actions() if scenario.tree_random_actions == "diagonal" else uniform_actions()
     mpc = mpc_actions(N_STATE, N_INPUT, scenario.mpc_horizon)
@@ -64,7 +64,7 @@ def _tree(
         value = rollout_value_estimate(model, random, settings.discount)
     else:
         value = immediate_reward_value(model, settings.discount)
-    planner = planner_class(model, actions, value, settings)
+    planner = TreeSearchPlanner(model, actions, value, settings)
     counts = mpc.params[-1]  # [calls, failures] of the MPC proposal
     planner.counters = {
         "mpc_proposals": lambda: int(counts[0]),
@@ -99,8 +99,8 @@ POLICIES: dict[str, Callable[[BoxPushProblem], PolicySetup]] = {
     "mpc-cautious": lambda p: PolicySetup(
         "mpc-cautious", _mpc(p), filter_noise_factor=p.scenario.cautious_noise_factor
     ),
-    "mcts": lambda p: PolicySetup("mcts", _tree(p, MCTSPlanner)),
-    "qmdp": lambda p: PolicySetup("qmdp", _tree(p, QMDPPlanner)),
+    "mcts": lambda p: PolicySetup("mcts", _tree(p, mcts_settings)),
+    "qmdp": lambda p: PolicySetup("qmdp", _tree(p, qmdp_settings)),
 }
 
 

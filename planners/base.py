@@ -109,9 +109,7 @@ class TreeStatistics:
 class Planner(Protocol):
     """A policy on beliefs. ``act`` returns the input and a dict of diagnostics (timings,
     solver status, and for tree planners ``info["tree"]``, a ``TreeStatistics``); ``reset``
-    clears per-episode state. A tree planner that can export its whole tree has a boolean
-    attribute ``export_tree``: the episode sets it before each decision, True on the steps
-    whose tree is to be recorded, and the planner then fills ``TreeStatistics.tree``."""
+    clears per-episode state."""
 
     def act(
         self, belief: GaussianBelief, rng: np.random.Generator
@@ -122,3 +120,12 @@ class Planner(Protocol):
     def reset(self) -> None:
         """Forget everything carried between decisions of one episode."""
         ...
+
+
+@runtime_checkable
+class TreePlanner(Planner, Protocol):
+    """A planner that can hand over its whole search tree: the episode sets ``export_tree``
+    before each decision, True on the steps whose tree is to be recorded, and the planner
+    then fills ``TreeStatistics.tree`` in that decision's ``info["tree"]``."""
+
+    export_tree: bool

@@ -8,10 +8,11 @@ teaching it the parameters.
 
 from __future__ import annotations
 
-from planners.tree_search import TreeSearchPlanner
+import dataclasses
+
+from planners.tree_search import SearchSettings
 
 
-class MCTSPlanner(TreeSearchPlanner):
-    """MCTS with double progressive widening over beliefs, proposing actions with
-    ``next_action`` and valuing new leaves with ``estimate_value``: the DPW core of
-    :mod:`planners.tree_search` with belief updates at every level (the core's default)."""
+def mcts_settings(settings: SearchSettings) -> SearchSettings:
+    """``settings`` as MCTS on the belief MDP: belief updates at every level of the tree."""
+    return dataclasses.replace(settings, belief_levels=None)

@@ -9,13 +9,13 @@ therefore values what one observation teaches, but never plans to learn more lat
 
 from __future__ import annotations
 
-from planners.tree_search import SearchSettings, TreeSearchPlanner
+import dataclasses
+
+from planners.tree_search import SearchSettings
+
+QMDP_BELIEF_LEVELS = 1
 
 
-class QMDPPlanner(TreeSearchPlanner):
-    """QMDP tree search: the DPW core of :mod:`planners.tree_search` with one level of
-    belief updates below the root and deterministic mean steps below that."""
-
-    def belief_levels(self, settings: SearchSettings) -> int:
-        """Only the first level below the root."""
-        return 1
+def qmdp_settings(settings: SearchSettings) -> SearchSettings:
+    """``settings`` as QMDP tree search: one level of belief updates below the root."""
+    return dataclasses.replace(settings, belief_levels=QMDP_BELIEF_LEVELS)

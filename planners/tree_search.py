@@ -2,14 +2,15 @@
 
 One search core serves both tree planners of the paper: MCTS-DPW (every transition is a
 belief update, :mod:`planners.mcts`) and QMDP tree search (only the first one is,
-:mod:`planners.qmdp`); they differ only in ``belief_levels``, the number of levels below
-the root whose transitions are belief updates (deeper ones step the mean with the
-problem's deterministic model). The algorithm is that of MCTS.jl's DPW solver
-(``src/dpw.jl``): UCB action selection, action widening ``k_a N^alpha_a``, state widening
-``k_s N^alpha_s``, a depth limit, a discount, an iteration count and an optional
-wall-clock budget, and the root action of highest Q. Behaviour is varied by plugging
-kernels in, as there: ``next_action`` proposes a new action at a belief node
-(:mod:`planners.actions`), ``estimate_value`` values a new leaf (:mod:`planners.leaf_values`).
+:mod:`planners.qmdp`); they are two configurations of it, differing only in the setting
+``belief_levels``, the number of levels below the root whose transitions are belief updates
+(deeper ones step the mean with the problem's deterministic model). The algorithm is that of
+MCTS.jl's DPW solver (``src/dpw.jl``): UCB action selection, action widening ``k_a
+N^alpha_a``, state widening ``k_s N^alpha_s``, a depth limit, a discount, an iteration count
+and an optional wall-clock budget, and the root action of highest Q. Behaviour is varied by
+plugging kernels in, as there: ``next_action`` proposes a new action at a belief node
+(:mod:`planners.actions`), ``estimate_value`` values a new leaf
+(:mod:`planners.leaf_values`).
 
 The search runs compiled: the problem is a :class:`planners.base.TreeModel` of numba
 kernels, the plug-ins are :class:`Plugin` kernels, and the whole descent and backup of an
@@ -63,7 +64,10 @@ class SearchSettings:
     "Implementation Details": 3000 iterations, 22 actions per belief, 5 beliefs per action,
     depth 12, exploration constant 27, discount 0.99, alpha 1/30 for both widenings).
     ``time_budget_ms`` stops the search early once that much wall time has passed (``inf``:
-    never); the budget is checked every 64 iterations, and the first 64 always run."""
+    never); the budget is checked every 64 iterations, and the first 64 always run.
+    ``belief_levels`` is the number of levels below the root whose transitions are belief
+    updates (``None``: all of them, MCTS on the belief MDP; 1: QMDP); deeper transitions step
+    the mean with the problem's deterministic model."""
 
     iterations: int = PAPER_ITERATIONS
     depth: int = 12
@@ -74,8 +78,11 @@ class SearchSettings:
     alpha_state: float = PAPER_ALPHA
     discount: float = 0.99
     time_budget_ms: float = math.inf
+    belief_levels: int | None = None
 
     def __post_init__(self) -> None:
+        if self.belief_levels is not None and self.belief_levels < 0:
+            raise ValueError(f"belief_levels: must be non-negative, got {self.belief_levels}")
         if self.iterations < 1:
             raise ValueError(f"iterations: must be at least 1, got {self.iterations}")
         if self.depth < 1:
@@ -306,10 +313,10 @@ def _require_compiled(kind: str, fn: Any) -> None:
 
 
 class TreeSearch:
-    """DPW on a :class:`TreeModel` with the given action proposals and leaf values;
-    ``belief_levels`` levels below the root step by belief updates, deeper ones by the
-    deterministic mean step. ``search`` builds a fresh tree from a root belief and returns
-    the root action of highest Q with the search's statistics.
+    """DPW on a :class:`TreeModel` with the given action proposals, leaf values and settings
+    (which say how many levels below the root step by belief updates). ``search`` builds a
+    fresh tree from a root belief and returns the root action of highest Q with the search's
+    statistics.
 
     The search kernel is compiled for the model's and plug-ins' kernels at the first
     search (a few seconds; numba cannot cache code that takes functions as arguments), in
@@ -321,7 +328,6 @@ class TreeSearch:
         next_action: Plugin,
         estimate_value: Plugin,
         settings: SearchSettings | None = None,
-        belief_levels: int | None = None,
     ) -> None:
         for name in ("generate", "propagate", "is_terminal", "reward", "linearise"):
             _require_compiled(f"TreeModel.{name}", getattr(model, name))
@@ -331,7 +337,8 @@ class TreeSearch:
         self.next_action = next_action
         self.estimate_value = estimate_value
         self.settings = settings or SearchSettings()
-        self.belief_levels = self.settings.depth if belief_levels is None else belief_levels
+        levels = self.settings.belief_levels
+        self.belief_levels = self.settings.depth if levels is None else levels
         self.compile_time_s: float | None = None  # set by the first search
         self._kernel: Callable | None = None
 
@@ -440,12 +447,12 @@ def _arrays(tree: _Tree) -> TreeArrays:
 
 
 class TreeSearchPlanner:
-    """A :class:`planners.base.Planner` that runs a fresh :class:`TreeSearch` at every
-    decision, on ``model`` with the given plug-ins and settings. Subclasses say how many
-    levels below the root step by belief updates (:meth:`belief_levels`). Set
-    ``export_tree`` to have the next decision's whole tree in its info. ``counters`` names
-    running counts of the plug-ins (callables, e.g. the MPC proposal's calls and failures);
-    each decision's info reports how much each grew during it."""
+    """A :class:`planners.base.TreePlanner` that runs a fresh :class:`TreeSearch` at every
+    decision, on ``model`` with the given plug-ins and settings (MCTS and QMDP are two
+    settings of it: :mod:`planners.mcts`, :mod:`planners.qmdp`). Set ``export_tree`` to have
+    the next decision's whole tree in its info. ``counters`` names running counts of the
+    plug-ins (callables, e.g. the MPC proposal's calls and failures); each decision's info
+    reports how much each grew during it."""
 
     def __init__(
         self,
@@ -454,15 +461,9 @@ class TreeSearchPlanner:
         estimate_value: Plugin,
         settings: SearchSettings | None = None,
     ) -> None:
-        settings = settings or SearchSettings()
-        levels = self.belief_levels(settings)
-        self.search = TreeSearch(model, next_action, estimate_value, settings, levels)
+        self.search = TreeSearch(model, next_action, estimate_value, settings)
         self.export_tree = False
         self.counters: dict[str, Callable[[], int]] = {}
-
-    def belief_levels(self, settings: SearchSettings) -> int:
-        """Levels below the root whose transitions are belief updates (all, by default)."""
-        return settings.depth
 
     def act(
         self, belief: GaussianBelief, rng: np.random.Generator

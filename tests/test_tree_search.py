@@ -17,26 +17,27 @@ from planners.actions import (
 )
 from planners.base import GaussianBelief, Planner
 from planners.leaf_values import immediate_reward_value, rollout_value_estimate
-from planners.mcts import MCTSPlanner
+from planners.mcts import mcts_settings
 from planners.mpc import MPCPlanner, MPCSettings
-from planners.qmdp import QMDPPlanner
+from planners.qmdp import qmdp_settings
 from planners.tree_search import (
     PAPER_K_ACTION,
     PAPER_K_STATE,
     Plugin,
     SearchSettings,
     TreeSearch,
+    TreeSearchPlanner,
     widening_constant,
 )
 
-PLANNERS = {"mcts": MCTSPlanner, "qmdp": QMDPPlanner}
+PLANNERS = {"mcts": mcts_settings, "qmdp": qmdp_settings}
 START = GaussianBelief(np.array([3.0]), np.array([[0.01]]))
 
 
 def toy_planner(kind, model, settings, actions=None):
     actions = actions or uniform_actions()
     value = immediate_reward_value(model, settings.discount)
-    return PLANNERS[kind](model, actions, value, settings)
+    return TreeSearchPlanner(model, actions, value, PLANNERS[kind](settings))
 
 
 def call(plugin, *args):

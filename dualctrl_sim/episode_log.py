@@ -1,0 +1,115 @@
+"""What an episode keeps of each step, filled in as Algorithm 1 runs: the true hyperstate,
+the belief, the input, the reward scored on the truth, the observation, the decision's time
+and info, and the filter's health (the paper's divergence statistic, repairs)."""
+
+from __future__ import annotations
+
+import time
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from dualctrl_sim.model import N_HYPER, N_INPUT, N_OBS, N_STATE, reward_compiled
+from dualctrl_sim.results import EpisodeResult
+from dualctrl_sim.scenario import Scenario
+from dualctrl_sim.ukf import UKFStep, divergence_statistic
+from planners.base import GaussianBelief, Planner
+
+
+class Decision(NamedTuple):
+    """One decision: the input applied (clipped to the box), the planner's info and its
+    wall time."""
+
+    u: np.ndarray
+    info: dict[str, Any]
+    seconds: float
+
+
+def decide(
+    planner: Planner, name: str, belief: GaussianBelief, rng: np.random.Generator, step: int,
+    u_bound: np.ndarray,
+) -> Decision:  # fmt: skip
+    """Ask ``planner`` for its input at ``belief``, timed; an input of the wrong shape or
+    not finite is an error naming the planner and the step."""
+    t0 = time.perf_counter()
+    u, info = planner.act(belief, rng)
+    seconds = time.perf_counter() - t0
+    u = np.asarray(u, dtype=float)
+    if u.shape != (N_INPUT,) or not np.all(np.isfinite(u)):
+        raise ValueError(f"planner {name!r} returned an invalid input {u!r} at step {step}")
+    return Decision(np.clip(u, -u_bound, u_bound), info, seconds)
+
+
+class EpisodeLog:
+    """Per-step arrays of one episode, preallocated; ``start`` records the state before the
+    first step, ``record`` each step, ``result`` hands them over as an EpisodeResult."""
+
+    def __init__(self, scenario: Scenario, planner: str, episode: int) -> None:
+        steps = scenario.steps
+        self.scenario, self.planner, self.episode = scenario, planner, episode
+        self._state_w = scenario.reward_weights.state_vector()
+        self._input_w = scenario.reward_weights.input_vector()
+        self.true_xi = np.empty((steps + 1, N_HYPER))
+        self.means = np.empty((steps + 1, N_HYPER))
+        self.covs = np.empty((steps + 1, N_HYPER, N_HYPER))
+        self.divergence = np.empty(steps + 1)
+        self.param_divergence = np.empty(steps + 1)
+        self.actions = np.empty((steps, N_INPUT))
+        self.rewards = np.empty(steps)
+        self.observations = np.empty((steps, N_OBS))
+        self.decision_s = np.empty(steps)
+        self.repairs = np.zeros(steps, dtype=np.int64)
+        self.fallbacks = 0
+        self.infos: list[dict[str, Any]] = []
+        self._t = 0
+
+    def start(self, true_hyperstate: np.ndarray, belief: GaussianBelief) -> None:
+        """The truth and the belief before the first step."""
+        self._state(0, true_hyperstate, belief)
+
+    def record(
+        self, decision: Decision, observation: np.ndarray, filtered: UKFStep,
+        true_hyperstate: np.ndarray,
+    ) -> None:  # fmt: skip
+        """One step: its decision, the observation it produced, the filter's step on it and
+        the truth after it. The reward is scored on the truth before the step."""
+        t = self._t
+        self.actions[t] = decision.u
+        self.rewards[t] = reward_compiled(self.true_xi[t], decision.u, self._state_w, self._input_w)
+        self.decision_s[t] = decision.seconds
+        self.fallbacks += int(bool(decision.info.get("fallback", False)))
+        self.infos.append(decision.info)
+        self.observations[t] = observation
+        self.repairs[t] = filtered.repairs
+        self._t = t + 1
+        self._state(t + 1, true_hyperstate, filtered.belief)
+
+    def _state(self, k: int, true_hyperstate: np.ndarray, belief: GaussianBelief) -> None:
+        self.true_xi[k] = true_hyperstate
+        self.means[k] = belief.mean
+        self.covs[k] = belief.cov
+        error = true_hyperstate - belief.mean
+        self.divergence[k] = divergence_statistic(error, belief.cov)
+        self.param_divergence[k] = divergence_statistic(
+            error[N_STATE:], belief.cov[N_STATE:, N_STATE:]
+        )
+
+    def result(self) -> EpisodeResult:
+        """The whole episode's record."""
+        return EpisodeResult(
+            planner=self.planner,
+            scenario=self.scenario,
+            episode=self.episode,
+            true_hyperstate=self.true_xi,
+            belief_mean=self.means,
+            belief_cov=self.covs,
+            action=self.actions,
+            reward=self.rewards,
+            observation=self.observations,
+            decision_time_s=self.decision_s,
+            divergence_stat=self.divergence,
+            param_divergence_stat=self.param_divergence,
+            ukf_repairs=self.repairs,
+            planner_fallbacks=self.fallbacks,
+            planner_info=tuple(self.infos),
+        )
