@@ -25,8 +25,9 @@ from dualctrl_sim.model import (
     reward_compiled,
     step_compiled,
 )
+from dualctrl_sim.noise import drift_into
 from dualctrl_sim.scenario import Scenario
-from dualctrl_sim.ukf import UKF, cholesky_lower_into, factor_or_repair, ukf_step
+from dualctrl_sim.ukf import FilterModel, cholesky_lower_into, factor_or_repair, ukf_step
 from planners.base import GaussianBelief, LinearL1Model, TreeModel
 
 _DRAWS = 2 * N_HYPER + N_OBS  # normals per generative step: sample, process noise, sensor
@@ -60,9 +61,7 @@ def _simulated_observation(
             xi[i] += chol[i, j] * normals[j]
     clip_parameters_into(xi, lower, upper)
     nxt = step_compiled(xi, u, dt, discretisation)
-    for i in range(n):
-        nxt[i] += noise_std[i] * normals[n + i]
-    clip_parameters_into(nxt, lower, upper)
+    drift_into(nxt, noise_std, normals[n : 2 * n], lower, upper)
     z = h_compiled(nxt, u)
     for k in range(z.shape[0]):
         z[k] += meas_std[k] * normals[2 * n + k]
@@ -139,22 +138,27 @@ class BoxPushProblem:
     """The planar push of the paper as a belief MDP (compiled kernels for tree search, and
     the same kernels behind the Python methods) and a linearisable problem for MPC.
 
-    Tree search always steps beliefs with the compiled UKF, whatever the scenario's
-    ``ukf_backend`` (which applies to the episode's filter). Every kernel steps the model
-    by the scenario's ``discretisation``.
+    Its generative model assumes what ``filter_model`` says (by default the scenario's own
+    filter model): the same noise, bounds, sigma points and discretisation as the episode's
+    filter. Tree search always steps beliefs with the compiled UKF, whatever the scenario's
+    ``ukf_backend`` (which applies to the episode's filter).
     """
 
-    def __init__(self, scenario: Scenario, ukf: UKF | None = None) -> None:
+    def __init__(self, scenario: Scenario, filter_model: FilterModel | None = None) -> None:
         self.scenario = scenario
-        self.ukf = ukf or scenario.make_ukf()
+        self.filter_model = filter_model or scenario.filter_model()
         self.u_low = -scenario.u_bound
         self.u_high = scenario.u_bound
-        f = self.ukf
+        f = self.filter_model
+        q = np.array(f.process_cov, dtype=float)
+        r = np.array(f.meas_cov, dtype=float)
+        wm, wc, gamma = f.sigma_points.weights(N_HYPER)
         self._data = PushData(
-            float(scenario.dt), np.sqrt(np.diag(f.q)), np.sqrt(np.diag(f.r)), f.lower, f.upper,
-            f.q, f.r, f.wm, f.wc, float(f.gamma), scenario.reward_weights.state_vector(),
+            float(f.dt), np.sqrt(np.diag(q)), np.sqrt(np.diag(r)),
+            np.array(f.param_lower, dtype=float), np.array(f.param_upper, dtype=float),
+            q, r, wm, wc, float(gamma), scenario.reward_weights.state_vector(),
             scenario.reward_weights.input_vector(), scenario.u_bound,
-            float(scenario.terminal_cov_trace), discretisation_flag(scenario.discretisation),
+            float(scenario.terminal_cov_trace), discretisation_flag(f.discretisation),
         )  # fmt: skip
 
     def tree_model(self) -> TreeModel:

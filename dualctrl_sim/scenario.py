@@ -26,7 +26,7 @@ import numpy as np
 
 from dualctrl_sim.domains import Choice, ConfigError, Domain, Flag, Integer, Real, Text, Vector
 from dualctrl_sim.model import N_HYPER, N_OBS, N_PARAM, N_STATE, REWARD_PRESETS, RewardWeights
-from dualctrl_sim.ukf import BACKENDS, UKF, UKFSettings
+from dualctrl_sim.ukf import BACKENDS, UKF, FilterModel, UKFSettings
 from planners.base import GaussianBelief
 from planners.tree_search import (
     PAPER_ALPHA,
@@ -351,18 +351,22 @@ class Scenario:
         )
         return np.diag(diag * factor)
 
-    def make_ukf(self, backend: str | None = None, noise_factor: float = 1.0) -> UKF:
-        """The scenario's filter; ``noise_factor`` inflates its process noise (cautious MPC)."""
-        return UKF(
+    def filter_model(self, noise_factor: float = 1.0) -> FilterModel:
+        """What the scenario's filter assumes; ``noise_factor`` inflates its process noise
+        (cautious MPC)."""
+        return FilterModel(
             self.dt,
             self.process_cov(noise_factor),
             self.filter_meas_noise * np.eye(N_OBS),
             self.param_lower,
             self.param_upper,
             UKFSettings(self.ukf_alpha, self.ukf_beta, self.ukf_kappa),
-            backend or self.ukf_backend,
             self.discretisation,
         )
+
+    def make_ukf(self, backend: str | None = None, noise_factor: float = 1.0) -> UKF:
+        """The scenario's filter (its ``ukf_backend`` unless ``backend`` says otherwise)."""
+        return UKF(self.filter_model(noise_factor), backend or self.ukf_backend)
 
     # -- initial conditions ----------------------------------------------------------------
 

@@ -65,6 +65,22 @@ class UKFSettings:
         return wm, wc, math.sqrt(n + lam)
 
 
+@dataclass(frozen=True, eq=False)
+class FilterModel:
+    """What a filter of the hyperstate assumes, explicitly: the step ``dt`` and the model's
+    ``discretisation`` (one of ``model.DISCRETISATIONS``), the additive process and
+    measurement noise covariances, the parameters' truncation bounds and the sigma points.
+    The episode's filter and the belief MDP's generative model are built from the same one."""
+
+    dt: float
+    process_cov: np.ndarray
+    meas_cov: np.ndarray
+    param_lower: np.ndarray
+    param_upper: np.ndarray
+    sigma_points: UKFSettings = UKFSettings()
+    discretisation: str = "euler"
+
+
 class UKFStep(NamedTuple):
     """One filter step's result."""
 
@@ -373,30 +389,21 @@ def divergence_statistic(error: np.ndarray, cov: np.ndarray) -> float:
 
 
 class UKF:
-    """UKF over the hyperstate for the paper's model with additive noise ``Q``, ``R``, the
-    model stepped by ``discretisation`` (one of ``model.DISCRETISATIONS``)."""
+    """UKF over the hyperstate for the paper's model with additive noise, as ``model`` says,
+    run by ``backend`` (one of ``BACKENDS``)."""
 
-    def __init__(
-        self,
-        dt: float,
-        process_cov: np.ndarray,
-        meas_cov: np.ndarray,
-        param_lower: np.ndarray,
-        param_upper: np.ndarray,
-        settings: UKFSettings | None = None,
-        backend: str = "fast",
-        discretisation: str = "euler",
-    ) -> None:
+    def __init__(self, model: FilterModel, backend: str = "fast") -> None:
         if backend not in BACKENDS:
             raise ValueError(f"unknown UKF backend {backend!r}; choose from {list(BACKENDS)}")
-        self.discretisation = discretisation
-        self._discretisation_flag = discretisation_flag(discretisation)
-        self.dt = float(dt)
-        self.q = np.array(process_cov, dtype=float)
-        self.r = np.array(meas_cov, dtype=float)
-        self.lower = np.array(param_lower, dtype=float)
-        self.upper = np.array(param_upper, dtype=float)
-        self.settings = settings or UKFSettings()
+        self.model = model
+        self.discretisation = model.discretisation
+        self._discretisation_flag = discretisation_flag(model.discretisation)
+        self.dt = float(model.dt)
+        self.q = np.array(model.process_cov, dtype=float)
+        self.r = np.array(model.meas_cov, dtype=float)
+        self.lower = np.array(model.param_lower, dtype=float)
+        self.upper = np.array(model.param_upper, dtype=float)
+        self.settings = model.sigma_points
         self.backend = backend
         self.wm, self.wc, self.gamma = self.settings.weights(N_HYPER)
         self._filterpy = _make_filterpy_filter(self) if backend == "filterpy" else None

@@ -31,7 +31,7 @@ from dualctrl_sim.model import (
 from dualctrl_sim.policies import build_policy
 from dualctrl_sim.problem import BoxPushProblem
 from dualctrl_sim.scenario import Scenario
-from dualctrl_sim.ukf import UKF
+from dualctrl_sim.ukf import UKF, FilterModel
 
 DT = 0.1
 VELOCITIES = [VX, VY, OM]
@@ -209,13 +209,13 @@ def test_the_scenarios_filter_steps_by_its_discretisation():
         for backend in ("fast", "filterpy"):
             assert Scenario(discretisation=name).make_ukf(backend).discretisation == name
     with pytest.raises(ValueError, match="unknown discretisation"):
-        UKF(0.1, np.eye(11), np.eye(9), np.zeros(5), np.ones(5), discretisation="rk4")
+        UKF(FilterModel(0.1, np.eye(11), np.eye(9), np.zeros(5), np.ones(5), discretisation="rk4"))
 
 
 def test_belief_mdp_steps_and_linearises_by_zoh():
     s = Scenario(discretisation="zoh")
     problem = BoxPushProblem(s)
-    assert problem.ukf.discretisation == "zoh"
+    assert problem.filter_model.discretisation == "zoh"
     xi0 = s.draw_initial_hyperstate(np.random.default_rng(0))
     belief = s.initial_belief(xi0, np.random.default_rng(1))
     u = np.array([1.0, -2.0, 0.5])

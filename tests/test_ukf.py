@@ -5,7 +5,7 @@ import pytest
 
 from dualctrl_sim.model import f_reference, h_reference
 from dualctrl_sim.scenario import Scenario
-from dualctrl_sim.ukf import UKF, divergence_statistic
+from dualctrl_sim.ukf import UKF, FilterModel, divergence_statistic
 from planners.base import GaussianBelief
 
 
@@ -87,4 +87,4 @@ def test_divergence_statistic():
 
 def test_unknown_backend_rejected():
     with pytest.raises(ValueError, match="unknown UKF backend"):
-        UKF(0.1, np.eye(11), np.eye(9), np.zeros(5), np.ones(5), backend="gpu")
+        UKF(FilterModel(0.1, np.eye(11), np.eye(9), np.zeros(5), np.ones(5)), backend="gpu")
