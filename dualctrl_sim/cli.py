@@ -3,7 +3,9 @@
 ``stress`` them with every mismatch knob, or ``tune`` a tree planner by the cross-entropy
 method) and ``report`` on it, ``bench`` the hot paths.
 
-Errors a user can cause end with one line on stderr and exit code 2, and nothing written.
+Errors a user can cause end with one line on stderr and exit code 2, and nothing written; a
+planner that fails at run time ends with one line and exit code 1 (``--debug`` shows its
+traceback); Ctrl-C stops any command at once with exit code 130.
 """
 
 from __future__ import annotations
@@ -14,10 +16,14 @@ import json
 import os
 import sys
 import tomllib
+from importlib import metadata
 from pathlib import Path
 from typing import Any, NoReturn
 
+from tqdm import tqdm
+
 from dualctrl_sim.domains import Choice
+from dualctrl_sim.episode_log import PlannerFault
 from dualctrl_sim.experiments import commands as experiment_commands
 from dualctrl_sim.experiments import tune_cli
 from dualctrl_sim.model import REWARD_PRESETS
@@ -30,10 +36,17 @@ from dualctrl_sim.scenario import (
     build_scenario,
     load_toml,
 )
-from dualctrl_sim.scene import check_scene
 from dualctrl_sim.truth.knobs import KNOBS, parse_knobs
 
 EXIT_USAGE = 2
+EXIT_RUNTIME = 1
+DESCRIPTION = (
+    "A benchmark for dual control: a robot pushes a box whose mass, friction, inertia and "
+    "contact offset are unknown and drift, estimating them while it steers the box to the "
+    "goal. Run one episode, render its video, measure the linear model's error against a "
+    "world, sweep planners over conditions into a results store (or stress them with every "
+    "mismatch knob, or tune a tree planner), report on a store, and benchmark the hot paths."
+)
 
 TREE_PLANNERS = ("mcts", "qmdp")
 
@@ -51,9 +64,21 @@ def fail(message: str) -> NoReturn:
     raise SystemExit(EXIT_USAGE)
 
 
+def _version() -> str:
+    """The installed distribution's version."""
+    try:
+        return metadata.version("dualctrl")
+    except metadata.PackageNotFoundError:
+        return "unknown (not installed)"
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of every subcommand."""
-    parser = _Parser(prog="dualctrl", description=__doc__.splitlines()[0])
+    parser = _Parser(prog="dualctrl", description=DESCRIPTION)
+    parser.add_argument("--version", action="version", version=f"dualctrl {_version()}")
+    parser.add_argument(
+        "--debug", action="store_true", help="show the traceback of a planner's run-time fault"
+    )
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     run = sub.add_parser(
@@ -268,10 +293,19 @@ def _check_writable(folder: Path) -> None:
         fail(f"cannot write to {folder} ({existing} is not a writable folder)")
 
 
+def _check_output_file(path: Path, option: str) -> None:
+    """Fail now, before any work, unless ``path`` can be written as a file."""
+    if path.is_dir():
+        fail(f"{option}: {path} is a folder; give a file name")
+    _check_writable(path.parent)
+
+
 def _run(args: argparse.Namespace) -> None:
     from dualctrl_sim.episode import run_episode
+    from dualctrl_sim.outputs import MARKER, RunOutputs
     from dualctrl_sim.policies import build_policy
     from dualctrl_sim.record import RecordingOptions, parse_tree_steps, write_recording
+    from dualctrl_sim.scene import check_scene
 
     if args.episode < 0:
         fail(f"--episode must be non-negative, got {args.episode}")
@@ -290,8 +324,10 @@ def _run(args: argparse.Namespace) -> None:
     if args.video is not None and args.video.suffix != ".mp4":
         fail(f"--video: expected a path ending in .mp4, got {args.video}")
     policy = build_policy(args.planner, scenario)
-    extra = [path.parent for path in (args.rrd, args.video) if path is not None]
-    for folder in (args.out, *extra):
+    extra = [path for path in (args.rrd, args.video) if path is not None]
+    if args.out.exists() and not args.out.is_dir():
+        fail(f"--out: {args.out} is a file, not a folder")
+    for folder in (args.out, *(path.parent for path in extra)):
         _check_writable(folder)
     with contextlib.ExitStack() as stack:
         renderer = None
@@ -300,19 +336,41 @@ def _run(args: argparse.Namespace) -> None:
 
             options = _video_options(args, scenario.mujoco_scene)
             renderer = stack.enter_context(VideoRenderer(options))
-        result = run_episode(scenario, policy, episode=args.episode, tree_steps=tree_steps)
-        try:  # the recording and video first: if they fail, no summary claims a finished run
-            written = {}
+        _say_compiling(policy.planner)
+        with tqdm(total=scenario.steps, unit="step", disable=None, leave=False) as bar:
+            result = run_episode(
+                scenario, policy, episode=args.episode, tree_steps=tree_steps, progress=bar.update
+            )
+        outputs = stack.enter_context(RunOutputs(args.out, extra))
+        try:
+            paths = {}
             if args.rrd is not None:
                 options = RecordingOptions(tree_steps=tree_steps)
-                written["recording"] = write_recording(result, args.rrd, options)
+                write_recording(result, outputs.staged(args.rrd), options)
+                paths["recording"] = args.rrd
             if renderer is not None:
-                written["video"] = renderer.write(result, args.video)
-            paths = result.save(args.out) | written
+                renderer.write(result, outputs.staged(args.video))
+                paths["video"] = args.video
+            saved = result.save(outputs.staged(args.out / MARKER).parent)
+            paths = {name: args.out / path.name for name, path in saved.items()} | paths
+            outputs.publish()
         except OSError as exc:  # e.g. a folder that exists on paper only, a full disk
             fail(f"cannot write the outputs: {exc.strerror or exc} ({exc.filename or ''})")
     if not args.quiet:
         _print_summary(result.summary(), paths)
+
+
+def _say_compiling(planner: Any) -> None:
+    """Tell the user, before a long silent wait, that a tree search compiles at its first
+    decision."""
+    from planners.base import TreePlanner
+
+    if isinstance(planner, TreePlanner):
+        print(
+            "compiling the tree search (once per process, about 10-20 s) ...",
+            file=sys.stderr,
+            flush=True,
+        )
 
 
 def _video_options(args: argparse.Namespace, scene: str) -> Any:
@@ -340,7 +398,7 @@ def _model_error(args: argparse.Namespace) -> None:
     if args.samples < 1:
         fail(f"--samples must be at least 1, got {args.samples}")
     if args.json is not None:
-        _check_writable(args.json.parent)
+        _check_output_file(args.json, "--json")
     scenario = _scenario_from_args(args, defaults={"truth": "mujoco"})
     _check_knobs_apply(args.knob, scenario)
     knobs = " ".join(args.knob) if args.knob else None
@@ -394,6 +452,8 @@ def _print_errors(rows: list[Any], truth: str, samples: int, noise: bool) -> Non
 def _bench(args: argparse.Namespace) -> None:
     from dualctrl_sim.bench import run_benchmarks
 
+    if args.json is not None:
+        _check_output_file(args.json, "--json")
     results = run_benchmarks(quick=args.quick)
     width = max(map(len, results))
     for key, value in results.items():
@@ -434,6 +494,11 @@ def main(argv: list[str] | None = None) -> int:
         code = commands[args.command](args)
     except ConfigError as exc:
         fail(str(exc))
+    except PlannerFault as exc:
+        if args.debug:
+            raise
+        print(f"error: {exc} (--debug shows the traceback)", file=sys.stderr)
+        return EXIT_RUNTIME
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130

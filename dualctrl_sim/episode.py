@@ -7,7 +7,7 @@ planner never changes the world's noise and the same seed gives the same result 
 
 from __future__ import annotations
 
-from collections.abc import Collection
+from collections.abc import Callable, Collection
 
 import numpy as np
 
@@ -35,11 +35,13 @@ def run_episode(
     policy: PolicySetup,
     episode: int = 0,
     tree_steps: Collection[int] = (),
+    progress: Callable[[int], object] | None = None,
 ) -> EpisodeResult:
     """Run one closed-loop episode and return its per-step record and summary.
 
     ``tree_steps``: the steps at which a tree planner (a ``planners.base.TreePlanner``) is
-    asked for its whole tree, for the recording."""
+    asked for its whole tree, for the recording; ``progress(1)`` is called after each step
+    (e.g. a progress bar's ``update``)."""
     rngs = episode_streams(scenario.seed, episode)
     world = make_truth(scenario)
     estimator = scenario.make_ukf(noise_factor=policy.filter_noise_factor)
@@ -57,6 +59,8 @@ def run_episode(
         filtered = estimator.step(belief, decision.u, observation)
         belief = filtered.belief
         log.record(decision, observation, filtered, world.state())
+        if progress is not None:
+            progress(1)
     return log.result()
 
 

@@ -16,6 +16,14 @@ from dualctrl_sim.ukf import UKFStep, divergence_statistic
 from planners.base import GaussianBelief, Planner
 
 
+class PlannerFault(RuntimeError):
+    """A planner failed at run time (it raised, or returned something that is not an
+    input): reported as one line naming the planner and the step, exit code 1."""
+
+    def __init__(self, planner: str, step: int, fault: str) -> None:
+        super().__init__(f"planner {planner!r} failed at step {step}: {fault}")
+
+
 class Decision(NamedTuple):
     """One decision: the input applied (clipped to the box), the planner's info and its
     wall time."""
@@ -29,14 +37,27 @@ def decide(
     planner: Planner, name: str, belief: GaussianBelief, rng: np.random.Generator, step: int,
     u_bound: np.ndarray,
 ) -> Decision:  # fmt: skip
-    """Ask ``planner`` for its input at ``belief``, timed; an input of the wrong shape or
-    not finite is an error naming the planner and the step."""
+    """Ask ``planner`` for its input at ``belief``, timed. A planner that raises, or returns
+    anything but a finite input of the right shape and a dict, is a PlannerFault naming the
+    planner, the step and the fault (the original exception as its cause)."""
     t0 = time.perf_counter()
-    u, info = planner.act(belief, rng)
+    try:
+        u, info = planner.act(belief, rng)
+    except (KeyboardInterrupt, SystemExit):
+        raise
+    except Exception as exc:
+        raise PlannerFault(name, step, f"{type(exc).__name__}: {exc}") from exc
     seconds = time.perf_counter() - t0
-    u = np.asarray(u, dtype=float)
+    try:
+        u = np.asarray(u, dtype=float)
+    except (TypeError, ValueError):
+        raise PlannerFault(name, step, f"returned an input that is not numbers: {u!r}") from None
     if u.shape != (N_INPUT,) or not np.all(np.isfinite(u)):
-        raise ValueError(f"planner {name!r} returned an invalid input {u!r} at step {step}")
+        raise PlannerFault(
+            name, step, f"returned an invalid input {u!r} (need {N_INPUT} finite numbers)"
+        )
+    if not isinstance(info, dict):
+        raise PlannerFault(name, step, f"returned info of type {type(info).__name__}, not a dict")
     return Decision(np.clip(u, -u_bound, u_bound), info, seconds)
 
 

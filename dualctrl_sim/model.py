@@ -44,6 +44,7 @@ N_INPUT = 3
 HYPERSTATE_NAMES = ("px", "py", "ptheta", "vx", "vy", "omega", "m", "mu_v", "J", "rbx", "rby")
 PARAM_NAMES = HYPERSTATE_NAMES[N_STATE:]
 OBS_NAMES = ("cx", "cy", "ptheta", "cvx", "cvy", "omega", "cax", "cay", "alpha")
+INPUT_NAMES = ("Fx", "Fy", "T")
 
 # Discretisations of the continuous physics; a name's index is the flag the kernels take.
 DISCRETISATIONS = ("euler", "zoh")

@@ -14,7 +14,17 @@ from typing import Any
 
 import numpy as np
 
-from dualctrl_sim.model import N_STATE, PARAM_NAMES, PX, PY, VX, VY
+from dualctrl_sim.model import (
+    HYPERSTATE_NAMES,
+    INPUT_NAMES,
+    N_STATE,
+    OBS_NAMES,
+    PARAM_NAMES,
+    PX,
+    PY,
+    VX,
+    VY,
+)
 from dualctrl_sim.scenario import Scenario
 from dualctrl_sim.ukf import DIVERGENCE_SIGMAS
 
@@ -35,6 +45,21 @@ def _installed_versions() -> tuple[tuple[str, str], ...]:
         except metadata.PackageNotFoundError:
             out.append((name, "absent"))
     return tuple(out)
+
+
+# The column names of the arrays in arrays.npz that have named columns (stored beside them
+# as NAME_columns; covariances are indexed by the hyperstate's names on both axes).
+ARRAY_COLUMNS = {
+    f"{name}_columns": np.array(columns)
+    for name, columns in {
+        "true_hyperstate": HYPERSTATE_NAMES,
+        "belief_mean": HYPERSTATE_NAMES,
+        "belief_cov": HYPERSTATE_NAMES,
+        "action": INPUT_NAMES,
+        "observation": OBS_NAMES,
+        "param_abs_error": PARAM_NAMES,
+    }.items()
+}
 
 
 @dataclass(frozen=True)
@@ -113,7 +138,8 @@ class EpisodeResult:
         }
 
     def arrays(self) -> dict[str, np.ndarray]:
-        """The per-step arrays by name (what ``arrays.npz`` holds)."""
+        """The per-step arrays by name (what ``arrays.npz`` holds), and for each array with
+        named columns a ``NAME_columns`` array of those names."""
         return {
             "true_hyperstate": self.true_hyperstate,
             "belief_mean": self.belief_mean,
@@ -126,7 +152,7 @@ class EpisodeResult:
             "param_divergence_stat": self.param_divergence_stat,
             "ukf_repairs": self.ukf_repairs,
             "param_abs_error": self.param_abs_error,
-        }
+        } | ARRAY_COLUMNS
 
     def save(self, out_dir: str | Path) -> dict[str, Path]:
         """Write ``summary.json`` and ``arrays.npz`` into ``out_dir``, each atomically."""

@@ -116,3 +116,19 @@ def test_summary_json_is_strict_json_even_with_infinite_settings(tmp_path):
 
     summary = json.loads(text, parse_constant=refuse)
     assert summary["scenario"]["tree_time_budget_ms"] == "inf"
+
+
+def test_version_and_a_description_that_ends_its_sentence(capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        main(["--version"])
+    assert exit_info.value.code == 0
+    assert capsys.readouterr().out.startswith("dualctrl 0.")
+    description = build_parser().description
+    assert description.endswith(".") and "``" not in description
+
+
+def test_a_tree_planner_says_it_is_compiling_before_the_wait(tmp_path, capsys):
+    out = tmp_path / "run"
+    args = ["run", "--planner", "qmdp", "--iterations", "50", "--steps", "1"]
+    assert main([*args, "--out", str(out), "--quiet"]) == 0
+    assert "compiling the tree search" in capsys.readouterr().err

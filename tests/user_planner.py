@@ -15,3 +15,33 @@ class ConstantPush:
 
     def reset(self):
         pass
+
+
+class FailsAtStepTwo:
+    """Raises at its third decision: a planner with a run-time fault."""
+
+    def __init__(self, problem):
+        self.calls = 0
+
+    def act(self, belief, rng):
+        self.calls += 1
+        if self.calls == 3:
+            raise RuntimeError("the solver ran out of patience")
+        return np.zeros(3), {}
+
+    def reset(self):
+        self.calls = 0
+
+
+class ReturnsNaN(ConstantPush):
+    """Returns a NaN input."""
+
+    def act(self, belief, rng):
+        return np.array([np.nan, 0.0, 0.0]), {}
+
+
+class ReturnsTwoInputs(ConstantPush):
+    """Returns an input of the wrong shape."""
+
+    def act(self, belief, rng):
+        return np.zeros(2), {}

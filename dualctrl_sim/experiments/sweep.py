@@ -43,6 +43,14 @@ def run_sweep(
     if not missing:
         return outcome
     results = run_tasks(missing, workers, backend, address)
+    if progress:
+        print(
+            f"{spec.name}: {len(missing)} episodes to run on {workers} worker(s); each worker "
+            "compiles the kernels once before its first episode (a tree planner's search "
+            "about 10-20 s), so the bar may rest at its start for a while",
+            file=sys.stderr,
+            flush=True,
+        )
     with tqdm(
         total=len(tasks),
         initial=outcome.already,
