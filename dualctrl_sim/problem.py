@@ -92,9 +92,9 @@ class PushData(NamedTuple):
 
 
 @njit(cache=True)
-def _generate(d, mean, cov, u, rng):
-    """G(b, u) as a kernel: the UKF update on a simulated observation, and R(b.mean, u)."""
-    normals = rng.standard_normal(_DRAWS)
+def _generate(d, mean, cov, u, normals):
+    """G(b, u) as a kernel: the UKF update on a simulated observation (its randomness the
+    ``_DRAWS`` standard normals given), and R(b.mean, u)."""
     z = _simulated_observation(
         mean, cov, u, normals, d.dt, d.noise_std, d.meas_std, d.lower, d.upper, d.discretisation
     )
@@ -165,7 +165,7 @@ class BoxPushProblem:
         """The belief MDP as the compiled tree search takes it."""
         return TreeModel(
             self._data, _generate, _propagate, _is_terminal, _reward, _linearise,
-            self.u_low, self.u_high,
+            self.u_low, self.u_high, _DRAWS,
         )  # fmt: skip
 
     def reward(self, belief: GaussianBelief, u: np.ndarray) -> float:
@@ -181,7 +181,8 @@ class BoxPushProblem:
     ) -> tuple[GaussianBelief, float]:
         """G(b, u): sample a hyperstate from b, step it with process noise, observe it with the
         filter's measurement noise, and update b with the UKF; the reward is R(b.mean, u)."""
-        mean, cov, r = _generate(self._data, belief.mean, belief.cov, np.asarray(u, float), rng)
+        normals = rng.standard_normal(_DRAWS)
+        mean, cov, r = _generate(self._data, belief.mean, belief.cov, np.asarray(u, float), normals)
         return GaussianBelief(mean, cov), r
 
     def propagate_mean(self, belief: GaussianBelief, u: np.ndarray) -> GaussianBelief:

@@ -50,8 +50,10 @@ class TreeModel(NamedTuple):
     ``mean``/``cov`` are a Gaussian belief's arrays, ``u`` an input, ``rng`` a
     ``numpy.random.Generator`` (numba draws from the same stream).
 
-    - ``generate(data, mean, cov, u, rng) -> (mean', cov', reward)``: a successor belief
-      drawn from ``T(. | b, u)`` and the reward of ``(b, u)``: the belief MDP's ``G``.
+    - ``generate(data, mean, cov, u, normals) -> (mean', cov', reward)``: a successor
+      belief drawn from ``T(. | b, u)`` and the reward of ``(b, u)``: the belief MDP's
+      ``G``, its randomness given as ``noise_size`` standard normal draws (so that a caller
+      can hold them fixed: common random numbers).
     - ``propagate(data, mean, cov, u) -> (mean', reward)``: the mean stepped by the
       deterministic model, as if it were the true state (QMDP below the root).
     - ``is_terminal(data, mean, cov) -> bool``: planning stops at this belief.
@@ -71,6 +73,7 @@ class TreeModel(NamedTuple):
     linearise: Callable
     u_low: np.ndarray
     u_high: np.ndarray
+    noise_size: int
 
 
 @dataclass(frozen=True)

@@ -42,7 +42,8 @@ def rollout_value(params, model, mean, cov, remaining, rng):
         if model.is_terminal(model.data, mean, cov):
             return total
         u = policy(policy_params, model, mean, cov, rng)
-        mean, cov, r = model.generate(model.data, mean, cov, u, rng)
+        normals = rng.standard_normal(model.noise_size)
+        mean, cov, r = model.generate(model.data, mean, cov, u, normals)
         total += weight * r
         weight *= discount
     if model.is_terminal(model.data, mean, cov):

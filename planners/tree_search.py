@@ -285,7 +285,8 @@ def _iterate(
             if kids == 0 or (stochastic and kids <= k_s * tree.a_n[a] ** alpha_s):
                 u = tree.a_u[a]
                 if stochastic:
-                    m2, c2, r = model.generate(model.data, mean, cov, u, rng)
+                    normals = rng.standard_normal(model.noise_size)
+                    m2, c2, r = model.generate(model.data, mean, cov, u, normals)
                 else:
                     m2, r = model.propagate(model.data, mean, cov, u)
                     c2 = cov

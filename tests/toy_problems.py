@@ -27,8 +27,8 @@ UNIT_BOX = (np.array([-1.0]), np.array([1.0]))
 
 
 @njit(cache=True)
-def _drift_generate(data, mean, cov, u, rng):
-    return mean + u + data[0] * rng.standard_normal(1), cov.copy(), -abs(mean[0])
+def _drift_generate(data, mean, cov, u, normals):
+    return mean + u + data[0] * normals[:1], cov.copy(), -abs(mean[0])
 
 
 @njit(cache=True)
@@ -60,7 +60,7 @@ def drift_to_zero(sigma: float = 0.1, terminal: bool = False) -> TreeModel:
     """The drift-to-zero toy with innovation ``sigma`` (every belief terminal if asked)."""
     is_terminal = _always_terminal if terminal else _never_terminal
     return TreeModel((float(sigma),), _drift_generate, _drift_propagate, is_terminal,
-                     _drift_reward, _drift_linearise, *UNIT_BOX)  # fmt: skip
+                     _drift_reward, _drift_linearise, *UNIT_BOX, 1)  # fmt: skip
 
 
 @njit
@@ -94,8 +94,13 @@ def gain_update(data, mean, cov, u, z):
 @njit(cache=True)
 def gain_observe(data, x, theta, u, rng):
     """One true step from ``(x, theta)``: the next state and its noisy observation."""
-    nxt = x + theta * u[0] + np.sqrt(data[0]) * rng.standard_normal()
-    return nxt, nxt + np.sqrt(data[1]) * rng.standard_normal()
+    return _gain_observe_with(data, x, theta, u, rng.standard_normal(2))
+
+
+@njit(cache=True)
+def _gain_observe_with(data, x, theta, u, normals):
+    nxt = x + theta * u[0] + np.sqrt(data[0]) * normals[0]
+    return nxt, nxt + np.sqrt(data[1]) * normals[1]
 
 
 @njit(cache=True)
@@ -104,9 +109,9 @@ def _gain_reward(data, mean, u):
 
 
 @njit(cache=True)
-def _gain_generate(data, mean, cov, u, rng):
-    x, theta = mean + np.linalg.cholesky(cov) @ rng.standard_normal(2)
-    _, z = gain_observe(data, x, theta, u, rng)
+def _gain_generate(data, mean, cov, u, normals):
+    x, theta = mean + np.linalg.cholesky(cov) @ normals[:2]
+    _, z = _gain_observe_with(data, x, theta, u, normals[2:])
     m, p = gain_update(data, mean, cov, u, z)
     return m, p, _gain_reward(data, mean, u)
 
@@ -131,7 +136,7 @@ class UnknownGainSign:
     ) -> None:
         self.data = (process_var, meas_var, input_weight)
         self.model = TreeModel(self.data, _gain_generate, _gain_propagate, _never_terminal,
-                               _gain_reward, _gain_linearise, *UNIT_BOX)  # fmt: skip
+                               _gain_reward, _gain_linearise, *UNIT_BOX, 4)  # fmt: skip
 
     def prior(self, x0: float) -> GaussianBelief:
         return GaussianBelief(np.array([x0, 0.0]), np.diag([1e-4, 1.0]))
