@@ -3,13 +3,25 @@ clear error when its path or content is bad."""
 
 from __future__ import annotations
 
+import atexit
+import contextlib
+import functools
+from importlib import resources
 from pathlib import Path
 
 import mujoco
 
 from dualctrl_sim.scenario import ConfigError
 
-BUNDLED_SCENE = Path(__file__).resolve().parents[1] / "assets" / "scene.xml"
+# The top-level assets/ folder, as pyproject.toml ships it (package data of a subpackage).
+ASSETS_PACKAGE = "dualctrl_sim.assets"
+BUNDLED_SCENE_FILE = "scene.xml"
+
+# Holds what ``as_file`` gives for the assets folder until the process ends: the folder
+# itself wherever the package can run (numba's cache needs its sources on disk), else (an
+# archive, Python 3.12+) an extracted copy, kept because a spec reads its meshes when compiled.
+_EXTRACTED = contextlib.ExitStack()
+atexit.register(_EXTRACTED.close)
 
 # Names the code relies on (assets/box_push.xml documents each).
 BOX_BODY = "box"
@@ -28,14 +40,29 @@ SENSORS = (
 )
 
 
+@functools.cache
+def bundled_scene() -> Path:
+    """The bundled scene file, found through ``importlib.resources``: the installed copy's
+    own, or the source tree's ``assets/scene.xml`` in an editable install. The whole folder
+    is made a path, not the scene file alone, because MJCF includes and meshes resolve
+    relative to the scene file. ConfigError when the subpackage cannot be found."""
+    try:
+        folder = resources.files(ASSETS_PACKAGE)
+    except ModuleNotFoundError:
+        raise ConfigError(
+            f"the bundled scene is not installed (no package {ASSETS_PACKAGE}: install "
+            "dualctrl, from a source checkout with `pip install -e .`, or set mujoco_scene)"
+        ) from None
+    return _EXTRACTED.enter_context(resources.as_file(folder)) / BUNDLED_SCENE_FILE
+
+
 def scene_path(setting: str) -> Path:
     """The scene file a ``mujoco_scene`` setting names ("" is the bundled scene)."""
-    path = Path(setting) if setting else BUNDLED_SCENE
+    path = Path(setting) if setting else bundled_scene()
     if not path.is_file():
         if not setting:
             raise ConfigError(
-                f"the bundled scene {path} is missing (install from a source checkout with "
-                "`pip install -e .`, or set mujoco_scene)"
+                f"the bundled scene {path} is missing (reinstall dualctrl, or set mujoco_scene)"
             )
         raise ConfigError(f"mujoco_scene: no such file: {path}")
     return path
