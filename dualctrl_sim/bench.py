@@ -5,14 +5,16 @@ after a warm-up, on one core."""
 
 from __future__ import annotations
 
+import tempfile
 import time
 import tracemalloc
 from collections.abc import Callable
+from pathlib import Path
 
 import numpy as np
 
 from dualctrl_sim.model import f_compiled, f_reference, h_compiled, h_reference
-from dualctrl_sim.scenario import Scenario
+from dualctrl_sim.scenario import ConfigError, Scenario
 from planners.base import GaussianBelief
 
 
@@ -145,7 +147,48 @@ def world_benchmarks(scenario: Scenario, quick: bool = False) -> dict[str, float
             t0 = time.perf_counter()
             truth.step(u)
             times.append(time.perf_counter() - t0)
-    from dualctrl_sim.render import render_benchmark
-
     rendering = render_benchmark(frames=20 if quick else 60)
     return {"mujoco_step_ms": float(np.median(times) * 1e3), "render_fps": rendering["render_fps"]}
+
+
+def render_benchmark(frames: int = 60) -> dict[str, float]:
+    """Frames per second of the video pipeline at 640x480 on the replay of a real MPC
+    episode of ``frames`` frames, after the GL start-up: ``render_fps`` (rendering and
+    encoding as ``render_episode`` runs them), ``render_only_fps``, ``encode_only_fps``
+    (the same frames, drawn beforehand) and ``gl_startup_s`` (backend choice excluded)."""
+    from dualctrl_sim.episode import run_episode
+    from dualctrl_sim.policies import build_policy
+    from dualctrl_sim.render.base import RenderOptions
+    from dualctrl_sim.render.draw import FrameRenderer, prepare_scene
+    from dualctrl_sim.render.encode import Encoder
+    from dualctrl_sim.render.gl import gl_backend
+    from dualctrl_sim.render.video import film, frame_rows
+
+    if frames < 2:
+        raise ConfigError(f"render benchmark: frames must be at least 2, got {frames}")
+    scenario = Scenario(steps=frames - 1)
+    result = run_episode(scenario, build_policy("mpc", scenario))
+    options = RenderOptions()
+    prepared = prepare_scene(options)
+    backend = gl_backend()
+    t0 = time.perf_counter()
+    renderer = FrameRenderer(prepared, options, backend)
+    out = {"gl_startup_s": time.perf_counter() - t0}
+    rows = frame_rows(result)
+    try:
+        with tempfile.TemporaryDirectory() as folder:
+            t0 = time.perf_counter()
+            images = [renderer.draw(*row).copy() for row in rows]
+            out["render_only_fps"] = frames / (time.perf_counter() - t0)
+            t0 = time.perf_counter()
+            encoder = Encoder(Path(folder) / "encode.mp4", options)
+            for image in images:
+                encoder.write(image)
+            encoder.finish()
+            out["encode_only_fps"] = frames / (time.perf_counter() - t0)
+            t0 = time.perf_counter()
+            film(renderer, Encoder(Path(folder) / "both.mp4", options), result)
+            out["render_fps"] = frames / (time.perf_counter() - t0)
+    finally:
+        renderer.close()
+    return out

@@ -142,9 +142,9 @@ def test_video_without_any_gl_backend_is_one_line_exit_2_before_the_episode(tmp_
          "--out", str(out), "--video", str(video)],
         capture_output=True, text=True, env=env, timeout=300,
     )  # fmt: skip
-    from dualctrl_sim.render import _probe_backend
+    from dualctrl_sim.render.gl import probe_backend
 
-    if _probe_backend("osmesa") is None:  # the fallback exists here: a notice, then a video
+    if probe_backend("osmesa") is None:  # the fallback exists here: a notice, then a video
         assert p.returncode == 0 and "rendering videos with osmesa" in p.stderr, p.stderr
         assert video.stat().st_size > 0
     else:

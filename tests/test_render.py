@@ -19,6 +19,9 @@ from dualctrl_sim.render import (
     RenderOptions,
     SavedEpisode,
     VideoRenderer,
+    draw,
+    encode,
+    gl,
     load_episode_arrays,
     render_episode,
 )
@@ -102,8 +105,8 @@ def test_ghost_shows_where_the_belief_is_off(episode, tmp_path):
 def test_scene_holds_the_estimate_at_the_belief(episode):
     """The ghost box sits at the belief mean, 2% larger than the box; the ellipse has the
     95% semi-axes of the position covariance."""
-    scene = render._prepare_model(SMALL)
-    renderer = render._FrameRenderer(scene, SMALL, render.gl_backend())
+    scene = draw.prepare_scene(SMALL)
+    renderer = draw.FrameRenderer(scene, SMALL, render.gl_backend())
     try:
         k = 1
         axes, angle = render.ellipse_axes(episode.belief_cov)
@@ -215,16 +218,16 @@ def test_failed_render_leaves_nothing_behind(episode, tmp_path, monkeypatch):
     """A failure mid-video removes the partial file and keeps an older video intact."""
     path = tmp_path / "episode.mp4"
     path.write_bytes(b"an older video")
-    draw = render._FrameRenderer.draw
+    original = draw.FrameRenderer.draw
     calls = []
 
     def failing_draw(self, *row):
         calls.append(1)
         if len(calls) == 3:
             raise RuntimeError("boom")
-        return draw(self, *row)
+        return original(self, *row)
 
-    monkeypatch.setattr(render._FrameRenderer, "draw", failing_draw)
+    monkeypatch.setattr(draw.FrameRenderer, "draw", failing_draw)
     with pytest.raises(RuntimeError, match="boom"):
         render_episode(episode, path, SMALL)
     assert [p.name for p in tmp_path.iterdir()] == ["episode.mp4"]
@@ -239,7 +242,7 @@ def test_encoder_failure_is_a_one_line_error(episode, tmp_path, monkeypatch, whe
     body = "exit 1" if when == "at once" else "cat > /dev/null; echo 'out of disk' >&2; exit 1"
     fake.write_text(f"#!/bin/sh\n{body}\n")
     fake.chmod(0o755)
-    monkeypatch.setattr(render.imageio_ffmpeg, "get_ffmpeg_exe", lambda: str(fake))
+    monkeypatch.setattr(encode.imageio_ffmpeg, "get_ffmpeg_exe", lambda: str(fake))
     with pytest.raises(RenderError) as excinfo:
         render_episode(episode, tmp_path / "v.mp4", SMALL)
     one_line_error(excinfo, "ffmpeg", *(["out of disk"] if when == "at the end" else []))
@@ -295,21 +298,21 @@ def test_mujoco_gl_is_the_only_backend_tried(tmp_path):
 
 
 def test_fallback_backend_comes_with_a_one_line_notice(monkeypatch, capsys):
-    monkeypatch.setattr(render, "_probe_backend", {"egl": "no EGL here", "osmesa": None}.get)
-    monkeypatch.setattr(render.platform, "system", lambda: "Linux")
+    monkeypatch.setattr(gl, "probe_backend", {"egl": "no EGL here", "osmesa": None}.get)
+    monkeypatch.setattr(gl.platform, "system", lambda: "Linux")
     monkeypatch.delenv("MUJOCO_GL", raising=False)
-    assert render.gl_backend.__wrapped__() == "osmesa"  # bypass the per-process choice
+    assert gl.gl_backend.__wrapped__() == "osmesa"  # bypass the per-process choice
     notice = "dualctrl: egl is unavailable (no EGL here); rendering videos with osmesa instead\n"
     assert capsys.readouterr().err == notice
 
 
 def test_mujoco_gl_values(monkeypatch):
-    monkeypatch.setattr(render.platform, "system", lambda: "Linux")
-    assert render._backend_candidates("") == ("egl", "osmesa")
-    assert render._backend_candidates(" EGL ") == ("egl",)
+    monkeypatch.setattr(gl.platform, "system", lambda: "Linux")
+    assert gl.backend_candidates("") == ("egl", "osmesa")
+    assert gl.backend_candidates(" EGL ") == ("egl",)
     for value in ("off", "vulkan"):
         with pytest.raises(RenderError) as excinfo:
-            render._backend_candidates(value)
+            gl.backend_candidates(value)
         one_line_error(excinfo, f"MUJOCO_GL={value}")
 
 
