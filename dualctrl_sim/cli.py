@@ -87,7 +87,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument(
         "--planner",
         default="mpc",
-        help="mcts, qmdp, mpc, mpc-oracle, mpc-cautious, or package.module:ClassName",
+        help="mcts, qmdp, rollout, mpc, mpc-oracle, mpc-cautious, or package.module:ClassName",
     )
     _add_world_options(run)
     run.add_argument(
@@ -99,6 +99,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_scenario_options(run, "episode")
     _add_scenario_options(run.add_argument_group(OPTION_GROUPS["tree"]), "tree")
     _add_scenario_options(run.add_argument_group(OPTION_GROUPS["bounding"]), "bounding")
+    _add_scenario_options(run.add_argument_group(OPTION_GROUPS["rollout"]), "rollout")
     run.add_argument(
         "--out",
         type=Path,

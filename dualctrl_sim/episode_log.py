@@ -9,7 +9,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from dualctrl_sim.model import N_HYPER, N_INPUT, N_OBS, N_STATE, reward_compiled
+from dualctrl_sim.model import N_HYPER, N_INPUT, N_STATE, reward_compiled
 from dualctrl_sim.results import EpisodeResult
 from dualctrl_sim.scenario import Scenario
 from dualctrl_sim.ukf import UKFStep, divergence_statistic
@@ -77,7 +77,7 @@ class EpisodeLog:
         self.param_divergence = np.empty(steps + 1)
         self.actions = np.empty((steps, N_INPUT))
         self.rewards = np.empty(steps)
-        self.observations = np.empty((steps, N_OBS))
+        self.observations = np.empty((steps, len(scenario.channels)))
         self.decision_s = np.empty(steps)
         self.repairs = np.zeros(steps, dtype=np.int64)
         self.fallbacks = 0

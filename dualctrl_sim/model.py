@@ -45,6 +45,14 @@ HYPERSTATE_NAMES = ("px", "py", "ptheta", "vx", "vy", "omega", "m", "mu_v", "J",
 PARAM_NAMES = HYPERSTATE_NAMES[N_STATE:]
 OBS_NAMES = ("cx", "cy", "ptheta", "cvx", "cvy", "omega", "cax", "cay", "alpha")
 INPUT_NAMES = ("Fx", "Fy", "T")
+# What the robot measures: channels of h (indices into OBS_NAMES), by name. "full" is the
+# paper's nine; "no-accel" drops the accelerations; "pose" keeps the contact point's
+# position and the angle.
+SENSOR_SETS: dict[str, tuple[int, ...]] = {
+    "full": tuple(range(N_OBS)),
+    "no-accel": tuple(range(6)),
+    "pose": (0, 1, 2),
+}
 
 # Discretisations of the continuous physics; a name's index is the flag the kernels take.
 DISCRETISATIONS = ("euler", "zoh")

@@ -12,13 +12,25 @@ import numpy as np
 from dualctrl_sim.model import N_INPUT, N_STATE
 from dualctrl_sim.problem import BoxPushProblem
 from dualctrl_sim.scenario import ConfigError, Scenario
-from planners.actions import diagonal_actions, mixed_actions, mpc_actions, uniform_actions
+from planners.actions import (
+    diagonal_actions,
+    mixed_actions,
+    mpc_actions,
+    mpc_mean_actions,
+    uniform_actions,
+)
 from planners.base import Planner
 from planners.bounding import bounded_actions
-from planners.leaf_values import immediate_reward_value, rollout_value_estimate
+from planners.leaf_values import (
+    immediate_reward_value,
+    mpc_plan_value,
+    mpc_rollout_value_estimate,
+    rollout_value_estimate,
+)
 from planners.mcts import mcts_settings
 from planners.mpc import MPCPlanner, MPCSettings
 from planners.qmdp import qmdp_settings
+from planners.rollout import RolloutPlanner
 from planners.tree_search import Plugin, SearchSettings, TreeSearchPlanner
 
 
@@ -60,16 +72,48 @@ def _tree(
             "bound_accepted": lambda: int(bound_counts[1]),
             "bound_exhausted": lambda: int(bound_counts[2]),
         }
-    if scenario.tree_leaf_value == "rollout":
-        value = rollout_value_estimate(model, random, settings.discount)
-    else:
-        value = immediate_reward_value(model, settings.discount)
+    value = _leaf_value(problem, random, settings.discount)
     planner = TreeSearchPlanner(model, actions, value, settings)
-    counts = mpc.params[-1]  # [calls, failures] of the MPC proposal
-    planner.counters = {
-        "mpc_proposals": lambda: int(counts[0]),
-        "mpc_proposal_failures": lambda: int(counts[1]),
-    } | counters
+    counters |= _counted("mpc_proposal", mpc.params[-1])
+    if scenario.tree_leaf_value in ("mpc", "mpc-rollout"):
+        counters |= _counted("leaf_plan", value.params[-1])
+    planner.counters = counters
+    return planner
+
+
+def _leaf_value(problem: BoxPushProblem, random: Plugin, discount: float) -> Plugin:
+    """The leaf value the scenario's ``tree_leaf_value`` names (a random rollout follows the
+    random proposal; the MPC values plan ``mpc_horizon`` steps)."""
+    scenario, model = problem.scenario, problem.tree_model()
+    kind, horizon = scenario.tree_leaf_value, scenario.mpc_horizon
+    if kind == "rollout":
+        return rollout_value_estimate(model, random, discount)
+    if kind == "mpc":
+        return mpc_plan_value(model, N_STATE, N_INPUT, horizon, discount)
+    if kind == "mpc-rollout":
+        return mpc_rollout_value_estimate(
+            model, N_STATE, N_INPUT, horizon, scenario.tree_rollout_depth, discount
+        )
+    return immediate_reward_value(model, discount)
+
+
+def _counted(name: str, counts: np.ndarray) -> dict[str, Callable[[], int]]:
+    """The running counts ``[plans, failures]`` of a plug-in that plans MPC, as counters
+    ``name + "s"`` and ``name + "_failures"``."""
+    return {f"{name}s": lambda: int(counts[0]), f"{name}_failures": lambda: int(counts[1])}
+
+
+def _rollout(problem: BoxPushProblem) -> RolloutPlanner:
+    """The rollout planner over certainty-equivalent MPC (at the belief mean), its rollouts
+    ended by the MPC plan's value."""
+    scenario, model = problem.scenario, problem.tree_model()
+    settings = scenario.rollout_settings()
+    base = mpc_mean_actions(N_STATE, N_INPUT, scenario.mpc_horizon)
+    tail = mpc_plan_value(model, N_STATE, N_INPUT, scenario.mpc_horizon, settings.discount)
+    planner = RolloutPlanner(model, base, tail, settings)
+    planner.counters = _counted("mpc_step", base.params[-1]) | _counted(
+        "tail_plan", tail.params[-1]
+    )
     return planner
 
 
@@ -101,6 +145,7 @@ POLICIES: dict[str, Callable[[BoxPushProblem], PolicySetup]] = {
     ),
     "mcts": lambda p: PolicySetup("mcts", _tree(p, mcts_settings)),
     "qmdp": lambda p: PolicySetup("qmdp", _tree(p, qmdp_settings)),
+    "rollout": lambda p: PolicySetup("rollout", _rollout(p)),
 }
 
 

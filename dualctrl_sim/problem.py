@@ -14,7 +14,6 @@ from numba import njit
 
 from dualctrl_sim.model import (
     N_HYPER,
-    N_OBS,
     N_STATE,
     ZOH,
     clip_parameters_into,
@@ -30,8 +29,6 @@ from dualctrl_sim.scenario import Scenario
 from dualctrl_sim.ukf import FilterModel, cholesky_lower_into, factor_or_repair, ukf_step
 from planners.base import GaussianBelief, LinearL1Model, TreeModel
 
-_DRAWS = 2 * N_HYPER + N_OBS  # normals per generative step: sample, process noise, sensor
-
 
 @njit(cache=True, error_model="numpy")
 def _simulated_observation(
@@ -45,12 +42,14 @@ def _simulated_observation(
     lower: np.ndarray,
     upper: np.ndarray,
     discretisation: int,
+    channels: np.ndarray,
 ) -> np.ndarray:
     """The observation of one simulated step from ``N(mean, cov)``: a hyperstate drawn from
     the belief (parameters truncated), stepped by ``f`` (as ``discretisation`` says),
-    perturbed by the process noise (parameters truncated again) and observed by ``h`` with
-    sensor noise; ``normals`` holds the standard normal draws in that order. A covariance
-    that is not positive definite is sampled through its repaired copy."""
+    perturbed by the process noise (parameters truncated again) and observed by the measured
+    ``channels`` of ``h`` with sensor noise; ``normals`` holds the standard normal draws in
+    that order (``noise_size`` of them). A covariance that is not positive definite is
+    sampled through its repaired copy."""
     n = mean.shape[0]
     chol = np.empty((n, n))
     if not cholesky_lower_into(cov, chol):
@@ -62,17 +61,24 @@ def _simulated_observation(
     clip_parameters_into(xi, lower, upper)
     nxt = step_compiled(xi, u, dt, discretisation)
     drift_into(nxt, noise_std, normals[n : 2 * n], lower, upper)
-    z = h_compiled(nxt, u)
+    full = h_compiled(nxt, u)
+    z = np.empty(channels.shape[0])
     for k in range(z.shape[0]):
-        z[k] += meas_std[k] * normals[2 * n + k]
+        z[k] = full[channels[k]] + meas_std[k] * normals[2 * n + k]
     return z
+
+
+def noise_size(channels: int) -> int:
+    """Standard normals per generative step: the belief sample, the process noise and the
+    sensor noise of ``channels`` measured channels."""
+    return 2 * N_HYPER + channels
 
 
 class PushData(NamedTuple):
     """What the compiled kernels of the push need: the step, the noise standard
     deviations of the generative model, the parameter bounds, the UKF's noise and weights,
-    the reward weights, the input bound, the terminal covariance trace and the model's
-    discretisation (``EULER`` or ``ZOH``)."""
+    the reward weights, the input bound, the terminal covariance trace, the model's
+    discretisation (``EULER`` or ``ZOH``) and the measured channels of ``h``."""
 
     dt: float
     noise_std: np.ndarray
@@ -89,18 +95,21 @@ class PushData(NamedTuple):
     u_max: np.ndarray
     terminal_trace: float
     discretisation: int
+    channels: np.ndarray
 
 
 @njit(cache=True)
 def _generate(d, mean, cov, u, normals):
     """G(b, u) as a kernel: the UKF update on a simulated observation (its randomness the
-    ``_DRAWS`` standard normals given), and R(b.mean, u)."""
+    ``noise_size`` standard normals given), and R(b.mean, u)."""
     z = _simulated_observation(
-        mean, cov, u, normals, d.dt, d.noise_std, d.meas_std, d.lower, d.upper, d.discretisation
-    )
+        mean, cov, u, normals, d.dt, d.noise_std, d.meas_std, d.lower, d.upper,
+        d.discretisation, d.channels,
+    )  # fmt: skip
     new_mean, new_cov, _ = ukf_step(
-        mean, cov, u, z, d.dt, d.q, d.r, d.wm, d.wc, d.gamma, d.lower, d.upper, d.discretisation
-    )
+        mean, cov, u, z, d.dt, d.q, d.r, d.wm, d.wc, d.gamma, d.lower, d.upper,
+        d.discretisation, d.channels,
+    )  # fmt: skip
     return new_mean, new_cov, reward_compiled(mean, u, d.state_w, d.input_w)
 
 
@@ -159,13 +168,15 @@ class BoxPushProblem:
             q, r, wm, wc, float(gamma), scenario.reward_weights.state_vector(),
             scenario.reward_weights.input_vector(), scenario.u_bound,
             float(scenario.terminal_cov_trace), discretisation_flag(f.discretisation),
+            np.array(f.channels, dtype=np.int64),
         )  # fmt: skip
+        self.noise_size = noise_size(len(f.channels))
 
     def tree_model(self) -> TreeModel:
         """The belief MDP as the compiled tree search takes it."""
         return TreeModel(
             self._data, _generate, _propagate, _is_terminal, _reward, _linearise,
-            self.u_low, self.u_high, _DRAWS,
+            self.u_low, self.u_high, self.noise_size,
         )  # fmt: skip
 
     def reward(self, belief: GaussianBelief, u: np.ndarray) -> float:
@@ -181,7 +192,7 @@ class BoxPushProblem:
     ) -> tuple[GaussianBelief, float]:
         """G(b, u): sample a hyperstate from b, step it with process noise, observe it with the
         filter's measurement noise, and update b with the UKF; the reward is R(b.mean, u)."""
-        normals = rng.standard_normal(_DRAWS)
+        normals = rng.standard_normal(self.noise_size)
         mean, cov, r = _generate(self._data, belief.mean, belief.cov, np.asarray(u, float), normals)
         return GaussianBelief(mean, cov), r
 

@@ -48,7 +48,8 @@ def _installed_versions() -> tuple[tuple[str, str], ...]:
 
 
 # The column names of the arrays in arrays.npz that have named columns (stored beside them
-# as NAME_columns; covariances are indexed by the hyperstate's names on both axes).
+# as NAME_columns; covariances are indexed by the hyperstate's names on both axes; the
+# observation's columns are the scenario's measured channels).
 ARRAY_COLUMNS = {
     f"{name}_columns": np.array(columns)
     for name, columns in {
@@ -56,7 +57,6 @@ ARRAY_COLUMNS = {
         "belief_mean": HYPERSTATE_NAMES,
         "belief_cov": HYPERSTATE_NAMES,
         "action": INPUT_NAMES,
-        "observation": OBS_NAMES,
         "param_abs_error": PARAM_NAMES,
     }.items()
 }
@@ -140,19 +140,23 @@ class EpisodeResult:
     def arrays(self) -> dict[str, np.ndarray]:
         """The per-step arrays by name (what ``arrays.npz`` holds), and for each array with
         named columns a ``NAME_columns`` array of those names."""
-        return {
-            "true_hyperstate": self.true_hyperstate,
-            "belief_mean": self.belief_mean,
-            "belief_cov": self.belief_cov,
-            "action": self.action,
-            "reward": self.reward,
-            "observation": self.observation,
-            "decision_time_s": self.decision_time_s,
-            "divergence_stat": self.divergence_stat,
-            "param_divergence_stat": self.param_divergence_stat,
-            "ukf_repairs": self.ukf_repairs,
-            "param_abs_error": self.param_abs_error,
-        } | ARRAY_COLUMNS
+        return (
+            {
+                "true_hyperstate": self.true_hyperstate,
+                "belief_mean": self.belief_mean,
+                "belief_cov": self.belief_cov,
+                "action": self.action,
+                "reward": self.reward,
+                "observation": self.observation,
+                "decision_time_s": self.decision_time_s,
+                "divergence_stat": self.divergence_stat,
+                "param_divergence_stat": self.param_divergence_stat,
+                "ukf_repairs": self.ukf_repairs,
+                "param_abs_error": self.param_abs_error,
+            }
+            | ARRAY_COLUMNS
+            | {"observation_columns": np.array([OBS_NAMES[k] for k in self.scenario.channels])}
+        )
 
     def save(self, out_dir: str | Path) -> dict[str, Path]:
         """Write ``summary.json`` and ``arrays.npz`` into ``out_dir``, each atomically."""

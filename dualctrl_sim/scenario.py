@@ -25,10 +25,19 @@ from typing import Any
 import numpy as np
 
 from dualctrl_sim.domains import Choice, ConfigError, Domain, Flag, Integer, Real, Text, Vector
-from dualctrl_sim.model import N_HYPER, N_OBS, N_PARAM, N_STATE, REWARD_PRESETS, RewardWeights
+from dualctrl_sim.model import (
+    N_HYPER,
+    N_PARAM,
+    N_STATE,
+    REWARD_PRESETS,
+    SENSOR_SETS,
+    RewardWeights,
+)
 from dualctrl_sim.ukf import BACKENDS, UKF, FilterModel, UKFSettings
 from planners.base import GaussianBelief
+from planners.rollout import RolloutSettings
 from planners.tree_search import (
+    EXPLORATION_SCALES,
     PAPER_ALPHA,
     PAPER_ITERATIONS,
     PAPER_K_ACTION,
@@ -40,7 +49,7 @@ __all__ = ["ConfigError", "Scenario", "build_scenario", "load_toml", "read_toml"
 
 TRUTHS = ("linear", "mujoco")
 DISCRETISATIONS = ("euler", "zoh")
-LEAF_VALUES = ("immediate", "rollout")
+LEAF_VALUES = ("immediate", "rollout", "mpc", "mpc-rollout")
 RANDOM_ACTIONS = ("independent", "diagonal")
 # Which side of the initial parameter error is drawn from the prior: the true parameters
 # (the paper: "drawn from N(1, 0.5)"; the filter starts at the prior mean), or the filter's
@@ -58,6 +67,7 @@ OPTION_GROUPS = {
     "tree": "tree search (mcts, qmdp; defaults: the paper's)",
     "bounding": "probabilistic bounding heuristic (mcts, qmdp; the paper's Algorithm 2; "
     "off by default)",
+    "rollout": "the rollout planner (rollout)",
 }
 
 _POSITIVE = Real(0.0, low_open=True)
@@ -139,6 +149,12 @@ class Scenario:
         _NON_NEGATIVE,
         "the filter's initial state estimate is off by N(0, this) per component",
     )
+    sensors: str = setting(
+        "full", Choice(tuple(SENSOR_SETS)),
+        "the measured channels of h, for the truth, the filter and the tree alike: all nine "
+        "(the paper), all but the accelerations, or the contact point's position and the angle",
+        option="sensors", group="world",
+    )  # fmt: skip
     meas_noise: float = setting(
         0.0, _NON_NEGATIVE, "the truth's measurement noise variance (paper: none)"
     )
@@ -238,9 +254,22 @@ class Scenario:
     tree_mpc_probability: float = setting(
         0.2, _UNIT, "the share of new actions proposed by MPC (else uniform)"
     )
+    tree_exploration_scale: str = setting(
+        "absolute", Choice(EXPLORATION_SCALES),
+        "what the exploration constant multiplies: 1 (the paper; c in units of reward) or the "
+        "spread of the node's Q values (the same search at any reward scale)",
+        option="exploration_scale", group="tree",
+    )  # fmt: skip
     tree_leaf_value: str = setting(
         "immediate", Choice(LEAF_VALUES),
-        "a new leaf's value: R(b, 0) / (1 - discount), or a random rollout to the depth",
+        "a new leaf's value: R(b, 0) / (1 - discount) (the paper), a random rollout to the "
+        "depth, the discounted return of the CE-MPC plan from the leaf's mean, or "
+        "tree_rollout_depth closed-loop CE-MPC steps through the belief MDP and then that",
+        option="leaf_value", group="tree",
+    )  # fmt: skip
+    tree_rollout_depth: int = setting(
+        3, Integer(0, 1000), "closed-loop MPC steps of the mpc-rollout leaf value",
+        option="rollout_depth", group="tree",
     )  # fmt: skip
     tree_random_actions: str = setting(
         "independent", Choice(RANDOM_ACTIONS),
@@ -270,6 +299,36 @@ class Scenario:
         "when no candidate meets the bound: the last one (the paper) or the one of smallest "
         "bound",
         option="bound_fallback", group="bounding",
+    )  # fmt: skip
+    rollout_candidates: int = setting(
+        RolloutSettings.candidates, Integer(2, 10_000),
+        "candidate first inputs per decision (the CE-MPC input among them)",
+        option="rollout_candidates", group="rollout",
+    )  # fmt: skip
+    rollout_uniform: int = setting(
+        RolloutSettings.uniform, Integer(0, 10_000),
+        "of the candidates, how many are uniform draws from the input box (the rest "
+        "perturbations of the CE-MPC input); below rollout_candidates",
+        option="rollout_uniform", group="rollout",
+    )  # fmt: skip
+    rollout_perturbation: float = setting(
+        RolloutSettings.perturbation, Real(0.0, 100.0),
+        "standard deviation of the perturbations, in units of u_max",
+        option="rollout_perturbation", group="rollout",
+    )  # fmt: skip
+    rollout_samples: int = setting(
+        RolloutSettings.samples, Integer(1, 10_000),
+        "closed-loop rollouts per candidate (common random numbers across candidates)",
+        option="rollout_samples", group="rollout",
+    )  # fmt: skip
+    rollout_horizon: int = setting(
+        RolloutSettings.horizon, Integer(1, 1000),
+        "steps per rollout (the candidate's own first), then the CE-MPC plan's value",
+        option="rollout_horizon", group="rollout",
+    )  # fmt: skip
+    rollout_discount: float = setting(
+        RolloutSettings.discount, Real(0.0, 1.0, low_open=True, high_open=True),
+        "the rollout planner's discount factor", option="rollout_discount", group="rollout",
     )  # fmt: skip
     # The MuJoCo world: its scene and its mismatch knobs (each off by default, which is the
     # paper's physics; docs/FIDELITY.md).
@@ -312,6 +371,18 @@ class Scenario:
             alpha_state=self.tree_alpha_state,
             discount=self.tree_discount,
             time_budget_ms=self.tree_time_budget_ms,
+            exploration_scale=self.tree_exploration_scale,
+        )
+
+    def rollout_settings(self) -> RolloutSettings:
+        """The rollout planner's settings of this scenario."""
+        return RolloutSettings(
+            candidates=self.rollout_candidates,
+            uniform=self.rollout_uniform,
+            perturbation=self.rollout_perturbation,
+            samples=self.rollout_samples,
+            horizon=self.rollout_horizon,
+            discount=self.rollout_discount,
         )
 
     def __post_init__(self) -> None:
@@ -337,6 +408,11 @@ class Scenario:
         return upper
 
     @property
+    def channels(self) -> tuple[int, ...]:
+        """The measured channels of h (indices into ``model.OBS_NAMES``)."""
+        return SENSOR_SETS[self.sensors]
+
+    @property
     def u_bound(self) -> np.ndarray:
         """Per-input magnitude bound."""
         return np.full(3, self.u_max)
@@ -357,11 +433,12 @@ class Scenario:
         return FilterModel(
             self.dt,
             self.process_cov(noise_factor),
-            self.filter_meas_noise * np.eye(N_OBS),
+            self.filter_meas_noise * np.eye(len(self.channels)),
             self.param_lower,
             self.param_upper,
             UKFSettings(self.ukf_alpha, self.ukf_beta, self.ukf_kappa),
             self.discretisation,
+            self.channels,
         )
 
     def make_ukf(self, backend: str | None = None, noise_factor: float = 1.0) -> UKF:
@@ -514,7 +591,13 @@ def _validate(s: Scenario) -> None:
             "mujoco_grip_timeconst needs mujoco_pusher_mass > 0 (a compliant grip holds a "
             "pusher body of its own)"
         )
+    if s.rollout_uniform >= s.rollout_candidates:
+        raise ConfigError(
+            f"rollout_uniform: must be below rollout_candidates ({s.rollout_candidates}: one "
+            f"candidate is the CE-MPC input), got {s.rollout_uniform}"
+        )
     try:
         s.search_settings()
-    except ValueError as exc:  # pragma: no cover - the tree_* domains are at least as strict
-        raise ConfigError(f"tree_{exc}") from None
+        s.rollout_settings()
+    except ValueError as exc:  # pragma: no cover - the fields' domains are at least as strict
+        raise ConfigError(str(exc)) from None

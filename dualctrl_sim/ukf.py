@@ -69,8 +69,10 @@ class UKFSettings:
 class FilterModel:
     """What a filter of the hyperstate assumes, explicitly: the step ``dt`` and the model's
     ``discretisation`` (one of ``model.DISCRETISATIONS``), the additive process and
-    measurement noise covariances, the parameters' truncation bounds and the sigma points.
-    The episode's filter and the belief MDP's generative model are built from the same one."""
+    measurement noise covariances (``meas_cov`` over the measured channels), the
+    parameters' truncation bounds, the sigma points and which ``channels`` of ``h`` (indices
+    into ``model.OBS_NAMES``) are measured. The episode's filter and the belief MDP's
+    generative model are built from the same one."""
 
     dt: float
     process_cov: np.ndarray
@@ -79,6 +81,7 @@ class FilterModel:
     param_upper: np.ndarray
     sigma_points: UKFSettings = UKFSettings()
     discretisation: str = "euler"
+    channels: tuple[int, ...] = tuple(range(N_OBS))
 
 
 class UKFStep(NamedTuple):
@@ -231,15 +234,17 @@ def _map_sigma_points(
     upper: np.ndarray,
     observe: bool,
     discretisation: int,
+    channels: np.ndarray,
     out: np.ndarray,
 ) -> None:
-    """``f`` (stepped by ``discretisation``; or ``h`` when ``observe``) on every sigma point
-    with its parameters truncated to their bounds: the model is only defined there (a sigma
-    point of the paper's prior variance 0.5 reaches negative masses). Only a few sigma points
-    move the angle, so the central point's trigonometry is reused for the others. Callers
-    pass ``observe`` and ``discretisation`` as constants: numba compiles a specialisation
-    for each, with the branches folded away."""
+    """``f`` (stepped by ``discretisation``; or, when ``observe``, the measured ``channels``
+    of ``h``) on every sigma point with its parameters truncated to their bounds: the model
+    is only defined there (a sigma point of the paper's prior variance 0.5 reaches negative
+    masses). Only a few sigma points move the angle, so the central point's trigonometry is
+    reused for the others. Callers pass ``observe`` and ``discretisation`` as constants:
+    numba compiles a specialisation for each, with the branches folded away."""
     copy = np.empty(sig.shape[1])
+    full = np.empty(N_OBS)
     th0 = sig[0, 2]
     c0, s0 = math.cos(th0), math.sin(th0)
     for i in range(sig.shape[0]):
@@ -254,7 +259,9 @@ def _map_sigma_points(
         th = point[2]
         c, s = (c0, s0) if th == th0 else (math.cos(th), math.sin(th))
         if observe:
-            h_trig_into(point, u, c, s, out[i])
+            h_trig_into(point, u, c, s, full)
+            for j in range(channels.shape[0]):
+                out[i, j] = full[channels[j]]
         elif discretisation == ZOH:
             f_zoh_trig_into(point, u, dt, c, s, out[i])
         else:
@@ -276,10 +283,12 @@ def ukf_step(
     lower: np.ndarray,
     upper: np.ndarray,
     discretisation: int,
+    channels: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray, int]:
     """One UKF predict + update, the model stepped by ``discretisation`` (``EULER`` or
-    ``ZOH``): the new mean, covariance and the number of repairs. The inputs are not
-    modified (a non-PD ``cov`` is repaired on a copy)."""
+    ``ZOH``), ``z`` the measured ``channels`` of ``h`` (indices into its 9): the new mean,
+    covariance and the number of repairs. The inputs are not modified (a non-PD ``cov`` is
+    repaired on a copy)."""
     n = mean.shape[0]
     nz = z.shape[0]
     ns = 2 * n + 1
@@ -295,9 +304,9 @@ def ukf_step(
         repairs += factor_or_repair(cov.copy(), chol)
     _sigma_points_into(mean, chol, gamma, sig)
     if discretisation == ZOH:
-        _map_sigma_points(sig, u, dt, lower, upper, False, ZOH, sig_f)
+        _map_sigma_points(sig, u, dt, lower, upper, False, ZOH, channels, sig_f)
     else:
-        _map_sigma_points(sig, u, dt, lower, upper, False, EULER, sig_f)
+        _map_sigma_points(sig, u, dt, lower, upper, False, EULER, channels, sig_f)
     x_pred = _weighted_mean(sig_f, wm)
     dev_x = np.empty((n, ns))
     wdev_x = np.empty((n, ns))
@@ -311,7 +320,7 @@ def ukf_step(
     # Update: redraw sigma points from the prediction and pass them through h.
     repairs += factor_or_repair(p_pred, chol)
     _sigma_points_into(x_pred, chol, gamma, sig)
-    _map_sigma_points(sig, u, dt, lower, upper, True, EULER, sig_h)  # h: no step
+    _map_sigma_points(sig, u, dt, lower, upper, True, EULER, channels, sig_h)  # h: no step
     z_pred = _weighted_mean(sig_h, wm)
     dev_z = np.empty((nz, ns))
     wdev_z = np.empty((nz, ns))
@@ -404,6 +413,12 @@ class UKF:
         self.lower = np.array(model.param_lower, dtype=float)
         self.upper = np.array(model.param_upper, dtype=float)
         self.settings = model.sigma_points
+        self.channels = np.array(model.channels, dtype=np.int64)
+        if self.r.shape != (self.channels.size, self.channels.size):
+            raise ValueError(
+                f"meas_cov has shape {self.r.shape}, expected {(self.channels.size,) * 2} "
+                "for the measured channels"
+            )
         self.backend = backend
         self.wm, self.wc, self.gamma = self.settings.weights(N_HYPER)
         self._filterpy = _make_filterpy_filter(self) if backend == "filterpy" else None
@@ -413,7 +428,7 @@ class UKF:
         if self._filterpy is None:
             mean, cov, repairs = ukf_step(
                 belief.mean, belief.cov, u, z, self.dt, self.q, self.r, self.wm, self.wc,
-                self.gamma, self.lower, self.upper, self._discretisation_flag,
+                self.gamma, self.lower, self.upper, self._discretisation_flag, self.channels,
             )  # fmt: skip
             return UKFStep(GaussianBelief(mean, cov), repairs)
         return self._filterpy_step(
@@ -444,9 +459,9 @@ def _make_filterpy_filter(ukf: UKF):
     )
     kf = UnscentedKalmanFilter(
         dim_x=N_HYPER,
-        dim_z=N_OBS,
+        dim_z=ukf.channels.size,
         dt=ukf.dt,
-        hx=lambda x, u: h_compiled(_truncated(x, ukf), u),
+        hx=lambda x, u: h_compiled(_truncated(x, ukf), u)[ukf.channels],
         fx=lambda x, dt, u: step_compiled(_truncated(x, ukf), u, dt, ukf._discretisation_flag),
         points=points,
     )

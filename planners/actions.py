@@ -77,20 +77,30 @@ def sample_belief(mean, cov, rng):
 
 
 @njit(inline="always")
+def plan_mpc(work, model, state):
+    """Plan certainty-equivalent MPC exactly (compiled simplex) on the model's linearisation
+    at the hyperstate ``state``: the plan in ``work.inputs`` and ``work.states``; returns
+    the linearisation's L1 weights and whether the plan is certified optimal (False for a
+    model that is not finite, or a failed solve)."""
+    a, b, x0, wx, wu, umax = model.linearise(model.data, state)
+    if model_check(a, b, x0, wx, wu, umax) != 0:
+        return x0, wx, wu, False
+    status = solve_kernel(
+        a, b, x0, wx, wu, umax, work.tab, work.fwork, work.iwork, work.powers,
+        work.max_iter, work.inputs, work.states, work.info,
+    )  # fmt: skip
+    return x0, wx, wu, status == OPTIMAL
+
+
+@njit(inline="always")
 def mpc_action(params, model, mean, cov, rng):
-    """MPC's first input, planned exactly (compiled simplex) on the model's linearisation at
-    a hyperstate sampled from the belief; the zero input (clipped to the box) when the
-    model is not finite or the solve fails. ``params[-1]`` counts calls and failures."""
+    """MPC's first input on the model's linearisation at a hyperstate sampled from the
+    belief (the authors' code's proposal, ``SMPC_2D.jl``); the zero input (clipped to the
+    box) when the plan fails. ``params[-1]`` counts calls and failures."""
     work, counts = params
     counts[0] += 1
-    a, b, x0, wx, wu, umax = model.linearise(model.data, sample_belief(mean, cov, rng))
-    if model_check(a, b, x0, wx, wu, umax) == 0:
-        status = solve_kernel(
-            a, b, x0, wx, wu, umax, work.tab, work.fwork, work.iwork, work.powers,
-            work.max_iter, work.inputs, work.states, work.info,
-        )  # fmt: skip
-        if status == OPTIMAL:
-            return work.inputs[0].copy()
+    if plan_mpc(work, model, sample_belief(mean, cov, rng))[3]:
+        return work.inputs[0].copy()
     counts[1] += 1
     return zero_input(model.u_low, model.u_high)
 
@@ -100,6 +110,26 @@ def mpc_actions(states: int, inputs: int, horizon: int) -> Plugin:
     ``inputs`` inputs, planning ``horizon`` steps ahead. Its ``params[-1]`` is the array
     ``[calls, failures]``, counted over the plug-in's life."""
     return Plugin(mpc_action, (new_workspace(states, inputs, horizon), np.zeros(2, np.int64)))
+
+
+@njit(inline="always")
+def mpc_mean_action(params, model, mean, cov, rng):
+    """Certainty-equivalent MPC's first input: planned at the belief's mean (as the ``mpc``
+    baseline plans); the zero input when the plan fails. ``params[-1]`` counts calls and
+    failures."""
+    work, counts = params
+    counts[0] += 1
+    if plan_mpc(work, model, mean)[3]:
+        return work.inputs[0].copy()
+    counts[1] += 1
+    return zero_input(model.u_low, model.u_high)
+
+
+def mpc_mean_actions(states: int, inputs: int, horizon: int) -> Plugin:
+    """Certainty-equivalent MPC as a policy plug-in (the base policy of rollouts), with the
+    counters of :func:`mpc_actions`."""
+    work = new_workspace(states, inputs, horizon)
+    return Plugin(mpc_mean_action, (work, np.zeros(2, np.int64)))
 
 
 @njit(inline="always")

@@ -55,6 +55,7 @@ PAPER_ITERATIONS = 3000
 PAPER_ALPHA = 1.0 / 30.0
 PAPER_K_ACTION = widening_constant(22, PAPER_ITERATIONS, PAPER_ALPHA)
 PAPER_K_STATE = widening_constant(5, PAPER_ITERATIONS, PAPER_ALPHA)
+EXPLORATION_SCALES = ("absolute", "q-range")
 CHUNK = 64  # iterations per compiled call; the time budget is checked between calls
 
 
@@ -67,7 +68,10 @@ class SearchSettings:
     never); the budget is checked every 64 iterations, and the first 64 always run.
     ``belief_levels`` is the number of levels below the root whose transitions are belief
     updates (``None``: all of them, MCTS on the belief MDP; 1: QMDP); deeper transitions step
-    the mean with the problem's deterministic model."""
+    the mean with the problem's deterministic model. ``exploration_scale`` says what the
+    exploration constant multiplies: ``"absolute"`` (MCTS.jl, the paper: ``c`` in units of
+    reward) or ``"q-range"`` (``c`` times the spread of the Q values tried at the node, so
+    that the search means the same at any reward scale)."""
 
     iterations: int = PAPER_ITERATIONS
     depth: int = 12
@@ -79,8 +83,14 @@ class SearchSettings:
     discount: float = 0.99
     time_budget_ms: float = math.inf
     belief_levels: int | None = None
+    exploration_scale: str = "absolute"
 
     def __post_init__(self) -> None:
+        if self.exploration_scale not in EXPLORATION_SCALES:
+            raise ValueError(
+                f"exploration_scale: must be one of {list(EXPLORATION_SCALES)}, "
+                f"got {self.exploration_scale!r}"
+            )
         if self.belief_levels is not None and self.belief_levels < 0:
             raise ValueError(f"belief_levels: must be non-negative, got {self.belief_levels}")
         if self.iterations < 1:
@@ -231,18 +241,31 @@ def _add_action(tree, node, u):
 
 
 @njit(cache=True)
-def _ucb_choice(tree, node, c):
-    """The action of highest ``Q + c sqrt(log N / N_a)`` below ``node``; an untried one
-    first, the earliest added among equals."""
+def _ucb_choice(tree, node, c, relative):
+    """The action of highest ``Q + c' sqrt(log N / N_a)`` below ``node``; an untried one
+    first, the earliest added among equals. ``c' = c``, or with ``relative`` ``c`` times the
+    spread of the node's tried Q values (their largest magnitude while they are all equal),
+    so that the choice does not change when every reward is scaled."""
     total = tree.b_n[node]
     log_total = math.log(total) if total > 0 else 0.0
+    scale = 1.0
+    if relative:
+        low, high = math.inf, -math.inf
+        j = tree.b_head[node]
+        while j >= 0:
+            if tree.a_n[j] == 0:
+                return j
+            low = min(low, tree.a_q[j])
+            high = max(high, tree.a_q[j])
+            j = tree.a_next[j]
+        scale = high - low if high > low else max(abs(low), abs(high))
     best, best_value = -1, -math.inf
     j = tree.b_head[node]
     while j >= 0:
         n = tree.a_n[j]
         if n == 0:
             return j
-        value = tree.a_q[j] + c * math.sqrt(log_total / n)
+        value = tree.a_q[j] + c * scale * math.sqrt(log_total / n)
         if value > best_value:
             best, best_value = j, value
         j = tree.a_next[j]
@@ -264,7 +287,7 @@ def _iterate(
 ):  # fmt: skip
     """Run ``iterations`` DPW iterations on ``tree`` (MCTS.jl's ``simulate``, with the
     recursion unrolled into a descent that records its path and a backup along it)."""
-    depth_limit, c, k_a, alpha_a, k_s, alpha_s, gamma = settings
+    depth_limit, c, relative, k_a, alpha_a, k_s, alpha_s, gamma = settings
     for _ in range(iterations):
         node, remaining, length, leaf = 0, depth_limit, 0, 0.0
         while True:
@@ -277,7 +300,7 @@ def _iterate(
                 break
             if tree.b_kids[node] <= k_a * tree.b_n[node] ** alpha_a:
                 _add_action(tree, node, next_action(action_params, model, mean, cov, rng))
-            a = _ucb_choice(tree, node, c)
+            a = _ucb_choice(tree, node, c, relative)
             path_b[length], path_a[length] = node, a
             depth = tree.b_depth[node]
             kids = tree.a_kids[a]
@@ -308,7 +331,9 @@ def _iterate(
             tree.a_q[a] += (q - tree.a_q[a]) / tree.a_n[a]
 
 
-def _require_compiled(kind: str, fn: Any) -> None:
+def require_compiled(kind: str, fn: Any) -> None:
+    """TypeError unless ``fn`` is a numba-compiled function (what the compiled search and
+    its plug-ins must be)."""
     if not isinstance(fn, CPUDispatcher):
         raise TypeError(f"{kind} must be a numba-compiled function (@numba.njit), got {fn!r}")
 
@@ -331,9 +356,9 @@ class TreeSearch:
         settings: SearchSettings | None = None,
     ) -> None:
         for name in ("generate", "propagate", "is_terminal", "reward", "linearise"):
-            _require_compiled(f"TreeModel.{name}", getattr(model, name))
-        _require_compiled("next_action", next_action.kernel)
-        _require_compiled("estimate_value", estimate_value.kernel)
+            require_compiled(f"TreeModel.{name}", getattr(model, name))
+        require_compiled("next_action", next_action.kernel)
+        require_compiled("estimate_value", estimate_value.kernel)
         self.model = model
         self.next_action = next_action
         self.estimate_value = estimate_value
@@ -355,7 +380,8 @@ class TreeSearch:
         tree = _new_tree(min(s.iterations, 4096) + 1, first * s.depth + 1, mean.size,
                          self.model.u_low.size)  # fmt: skip
         _add_belief(tree, mean, cov, -1, 0, 0.0)
-        compiled = (s.depth, s.exploration, s.k_action, s.alpha_action, s.k_state,
+        compiled = (s.depth, s.exploration, s.exploration_scale == "q-range", s.k_action,
+                    s.alpha_action, s.k_state,
                     s.alpha_state, s.discount)  # fmt: skip
         path_b = np.empty(s.depth, np.int64)
         path_a = np.empty(s.depth, np.int64)

@@ -12,13 +12,15 @@ from dualctrl_sim.scenario import Scenario
 
 
 class LinearTruth:
-    """``xi' = f(xi, u) + w`` (parameters truncated), observed through ``h(xi', u)``."""
+    """``xi' = f(xi, u) + w`` (parameters truncated), observed through the measured
+    channels of ``h(xi', u)``."""
 
     def __init__(self, scenario: Scenario) -> None:
         self._dt = scenario.dt
         self._discretisation = discretisation_flag(scenario.discretisation)
         self._noise = HyperstateNoise.of_truth(scenario)
         self._meas_std = np.sqrt(scenario.meas_noise)
+        self._channels = np.array(scenario.channels)
         self._xi = np.zeros(11)
         self._rng = np.random.default_rng(0)
         self._sensor_rng = self._rng
@@ -31,11 +33,12 @@ class LinearTruth:
         self._xi = np.array(initial, dtype=float)
 
     def step(self, u: np.ndarray) -> np.ndarray:
-        """One control period; the observation ``h(xi', u)`` of the new state."""
+        """One control period; the measured channels of ``h(xi', u)``, the new state's
+        observation."""
         u = np.asarray(u, dtype=float)
         stepped = step_compiled(self._xi, u, self._dt, self._discretisation)
         self._xi = self._noise.perturb(stepped, self._rng)
-        z = h_compiled(self._xi, u)
+        z = h_compiled(self._xi, u)[self._channels]
         if self._meas_std > 0.0:
             z += self._meas_std * self._sensor_rng.standard_normal(z.size)
         return z

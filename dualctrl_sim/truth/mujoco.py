@@ -18,7 +18,7 @@ from collections.abc import Iterator
 import mujoco
 import numpy as np
 
-from dualctrl_sim.model import MU, N_HYPER, N_OBS, OM, PX, PY, RBX, RBY, TH, VX, VY, J, M
+from dualctrl_sim.model import MU, N_HYPER, OM, PX, PY, RBX, RBY, TH, VX, VY, J, M
 from dualctrl_sim.noise import HyperstateNoise
 from dualctrl_sim.scenario import ConfigError, Scenario
 from dualctrl_sim.scene import (
@@ -126,7 +126,7 @@ class MujocoTruth:
         self._pusher_geom = model.geom(PUSHER_GEOM).id
         self._observed = np.array(
             [model.sensor(name).adr[0] + component for name, component in _OBSERVED]
-        )
+        )[list(scenario.channels)]
         self._grip = self._pusher_joints = None  # the rigid grip's constraint; the pusher's dofs
         if scenario.mujoco_pusher_mass > 0:
             if scenario.mujoco_grip_timeconst == 0:
@@ -162,7 +162,7 @@ class MujocoTruth:
         mujoco.mj_forward(self.model, self.data)
         z = self.data.sensordata[self._observed] + self._bias
         if self._meas_std > 0.0:
-            z += self._meas_std * self._sensor_rng.standard_normal(N_OBS)
+            z += self._meas_std * self._sensor_rng.standard_normal(z.size)
         return z
 
     def state(self) -> np.ndarray:

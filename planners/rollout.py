@@ -1,0 +1,171 @@
+"""A rollout (policy-improvement) planner on a belief MDP: one step of policy iteration over a
+base policy, evaluated by simulation.
+
+At each decision ``K`` candidate first inputs are drawn: the base policy's own input at the
+belief, Gaussian perturbations of it, and uniform draws from the input box. Each is scored
+by ``M`` closed-loop rollouts through the problem's generative model (every transition a
+belief update, so a candidate that teaches the filter something is seen to pay off through
+the base policy's better later decisions): the candidate first, then the base policy for
+the rest of the horizon, then a tail value (a leaf-value plug-in) at the belief reached.
+All candidates face the same random draws (common random numbers: rollout ``m`` of every
+candidate uses the same standard normals), so their scores differ by what the candidates
+do, not by luck. The candidate of best mean discounted return is applied.
+
+The planner knows nothing of boxes: the base policy is a ``next_action``-style plug-in
+(:mod:`planners.actions`; e.g. certainty-equivalent MPC at the belief mean), the tail a
+``estimate_value`` plug-in (:mod:`planners.leaf_values`), the problem a
+:class:`planners.base.TreeModel`. The whole decision runs in one compiled function.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numba
+import numpy as np
+from numba import njit
+
+from planners.base import GaussianBelief, TreeModel, TreeStatistics
+from planners.tree_search import Plugin, require_compiled
+
+
+@dataclass(frozen=True)
+class RolloutSettings:
+    """How many candidates (``candidates``, the base policy's input among them, ``uniform``
+    of them drawn uniformly from the box, the rest perturbations of the base input with a
+    standard deviation of ``perturbation`` times the box's half-width), how many rollouts
+    per candidate (``samples``), how many steps each (``horizon``, the candidate's own
+    included) and the ``discount``."""
+
+    candidates: int = 8
+    uniform: int = 3
+    perturbation: float = 0.3
+    samples: int = 8
+    horizon: int = 10
+    discount: float = 0.99
+
+    def __post_init__(self) -> None:
+        for name in ("candidates", "samples", "horizon"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name}: must be at least 1, got {getattr(self, name)}")
+        if not 0 <= self.uniform < self.candidates:
+            raise ValueError(
+                f"uniform: must be in [0, candidates - 1] (one candidate is the base "
+                f"policy's), got {self.uniform}"
+            )
+        if not (math.isfinite(self.perturbation) and self.perturbation >= 0):
+            raise ValueError(
+                f"perturbation: must be a non-negative number, got {self.perturbation}"
+            )
+        if not 0 < self.discount < 1:
+            raise ValueError(f"discount: must be in (0, 1), got {self.discount}")
+
+
+@njit  # not cached: it takes kernels as arguments (see planners.tree_search)
+def _decide(
+    model, base, base_params, tail, tail_params, mean, cov, settings, rng, candidates, scores,
+):  # fmt: skip
+    """Draw the candidates into ``candidates`` and their mean discounted returns into
+    ``scores``."""
+    count, uniform, perturbation, samples, horizon, discount = settings
+    low, high = model.u_low, model.u_high
+    candidates[0] = base(base_params, model, mean, cov, rng)
+    for k in range(1, count):
+        if k <= count - 1 - uniform:
+            u = candidates[0] + perturbation * 0.5 * (high - low) * rng.standard_normal(low.size)
+        else:
+            u = low + (high - low) * rng.random(low.size)
+        candidates[k] = np.minimum(np.maximum(u, low), high)
+    normals = rng.standard_normal((samples, horizon, model.noise_size))
+    for k in range(count):
+        total = 0.0
+        for m in range(samples):
+            b_mean, b_cov = mean, cov
+            ret, weight = 0.0, 1.0
+            ended = False
+            for h in range(horizon):
+                if model.is_terminal(model.data, b_mean, b_cov):
+                    ended = True
+                    break
+                u = candidates[k] if h == 0 else base(base_params, model, b_mean, b_cov, rng)
+                b_mean, b_cov, r = model.generate(model.data, b_mean, b_cov, u, normals[m, h])
+                ret += weight * r
+                weight *= discount
+            if not ended:
+                ret += weight * tail(tail_params, model, b_mean, b_cov, 0, rng)
+            total += ret
+        scores[k] = total / samples
+
+
+class RolloutPlanner:
+    """A :class:`planners.base.Planner`: the candidate first input of best mean return over
+    closed-loop rollouts of ``base`` through ``model``, ended by ``tail``. Each decision's
+    info reports the candidates and their scores as a one-level ``TreeStatistics`` (the
+    candidates as the root's actions, ``samples`` visits each), so recordings draw them as
+    they draw a tree's root; ``counters`` as in :class:`planners.tree_search.TreeSearchPlanner`.
+
+    The decision kernel is compiled for the model's and plug-ins' kernels at the first
+    decision (a few seconds), in ``compile_time_s``, before that decision's clock starts."""
+
+    def __init__(
+        self,
+        model: TreeModel,
+        base: Plugin,
+        tail: Plugin,
+        settings: RolloutSettings | None = None,
+    ) -> None:
+        for name in ("generate", "is_terminal"):
+            require_compiled(f"TreeModel.{name}", getattr(model, name))
+        require_compiled("base policy", base.kernel)
+        require_compiled("tail value", tail.kernel)
+        self.model, self.base, self.tail = model, base, tail
+        self.settings = settings or RolloutSettings()
+        self.counters: dict[str, Any] = {}
+        self.compile_time_s: float | None = None
+        self._kernel: Any = None
+
+    def act(
+        self, belief: GaussianBelief, rng: np.random.Generator
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        """The best candidate's input; ``info["tree"]`` holds the candidates' scores."""
+        s = self.settings
+        before = {name: count() for name, count in self.counters.items()}
+        mean = np.array(belief.mean, dtype=float)
+        cov = np.array(belief.cov, dtype=float)
+        candidates = np.empty((s.candidates, self.model.u_low.size))
+        scores = np.empty(s.candidates)
+        compiled = (s.candidates, s.uniform, s.perturbation, s.samples, s.horizon, s.discount)
+        arguments = (self.model, self.base.kernel, self.base.params, self.tail.kernel,
+                     self.tail.params, mean, cov, compiled, rng, candidates, scores)  # fmt: skip
+        if self._kernel is None:  # compile before the clock starts
+            start = time.perf_counter()
+            self._kernel = _decide.compile(tuple(numba.typeof(v) for v in arguments))
+            self.compile_time_s = time.perf_counter() - start
+        start = time.perf_counter()
+        self._kernel(*arguments)
+        elapsed = time.perf_counter() - start
+        chosen = int(np.argmax(scores))
+        stats = TreeStatistics(
+            iterations=s.candidates * s.samples,
+            belief_nodes=1,
+            action_nodes=s.candidates,
+            max_depth=s.horizon,
+            search_time_s=elapsed,
+            root_actions=candidates.copy(),
+            root_n=np.full(s.candidates, s.samples),
+            root_q=scores.copy(),
+            chosen=chosen,
+        )
+        info: dict[str, Any] = {
+            "tree": stats,
+            "search_time_ms": 1e3 * elapsed,
+            "fallback": False,
+        }
+        info |= {name: count() - before[name] for name, count in self.counters.items()}
+        return candidates[chosen].copy(), info
+
+    def reset(self) -> None:
+        """Nothing is carried between decisions."""
