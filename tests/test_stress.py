@@ -10,13 +10,13 @@ import pytest
 from cli_helpers import dualctrl
 from matplotlib.image import imread
 
-from dualctrl_sim.experiments.report import write_report
-from dualctrl_sim.experiments.report_stress import (
+from dualctrl_sim.experiments.report import (
     KnobAxis,
     Outcomes,
     ranks,
     severe_change,
     wilson_interval,
+    write_report,
 )
 from dualctrl_sim.experiments.store import ResultsStore
 from dualctrl_sim.experiments.stress import knob_overrides, load_stress_spec, split_condition

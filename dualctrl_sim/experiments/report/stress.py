@@ -1,4 +1,4 @@
-"""The report's section on a stress test (a spec of kind ``stress``, ``stress.py``): one
+"""The report's section on a stress test (a spec of kind ``stress``, ``experiments/stress.py``): one
 degradation figure per knob and a ranking of the planners by how little each knob costs
 them, in place of a sweep's reward-against-condition section.
 
@@ -20,7 +20,13 @@ from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
 from dualctrl_sim.experiments.claims import mean_sem
-from dualctrl_sim.experiments.report import Sweep, _colour, _median_interval, _save, _table
+from dualctrl_sim.experiments.report.base import (
+    Sweep,
+    markdown_table,
+    median_interval,
+    planner_colour,
+    save_png,
+)
 from dualctrl_sim.experiments.stress import COMBINED, NOMINAL, SEVERITIES, split_condition
 from dualctrl_sim.scenario import Scenario
 from dualctrl_sim.truth.knobs import KNOBS
@@ -175,7 +181,7 @@ def _curves(outcomes: Outcomes, axis: KnobAxis, planner: int) -> dict[str, np.nd
     for code in axis.codes:
         reward = outcomes.reward[code, planner]
         median = np.median(reward[np.isfinite(reward)]) if np.isfinite(reward).any() else np.nan
-        out["median"].append((median, *_median_interval(reward[np.isfinite(reward)])))
+        out["median"].append((median, *median_interval(reward[np.isfinite(reward)])))
         for name in ("mean", "param_error", "out_of_bound"):
             values = reward if name == "mean" else getattr(outcomes, name)[code, planner]
             mean, sem, _ = mean_sem(values)
@@ -250,7 +256,7 @@ def write_stress_figures(sweep: Sweep, out: Path) -> dict[str, Path]:
     paths = {}
     for axis in knob_axes(sweep):
         name = f"stress_{sweep.slug}_{axis.group}"
-        paths[name] = _save(_degradation_figure(sweep, outcomes, axis), out / f"{name}.png")
+        paths[name] = save_png(_degradation_figure(sweep, outcomes, axis), out / f"{name}.png")
     return paths
 
 
@@ -268,7 +274,8 @@ def _degradation_figure(sweep: Sweep, outcomes: Outcomes, axis: KnobAxis) -> Fig
     for pi, planner in enumerate(sweep.planners):
         curves = _curves(outcomes, axis, pi)
         shift = (pi - (len(sweep.planners) - 1) / 2) * 0.05
-        style = {"color": _colour(planner, pi), "marker": "o", "markersize": 4, "label": planner}
+        colour = planner_colour(planner, pi)
+        style = {"color": colour, "marker": "o", "markersize": 4, "label": planner}
         for ax, (name, _) in zip(panels, PANELS, strict=True):
             value, low, high = curves[name]
             if name == "unstable":
@@ -402,7 +409,7 @@ def _ranking_table(sweep: Sweep, outcomes: Outcomes, axes: list[KnobAxis]) -> st
             [label, *(c.cell() for c in changes), pairs,
              " > ".join(sweep.planners[pi] for pi in order) or "-"]
         )  # fmt: skip
-    return _table(["knob, most severe", *sweep.planners, "pairs", "order"], rows)
+    return markdown_table(["knob, most severe", *sweep.planners, "pairs", "order"], rows)
 
 
 def _overall_table(sweep: Sweep, outcomes: Outcomes, axes: list[KnobAxis]) -> str:
@@ -423,7 +430,7 @@ def _overall_table(sweep: Sweep, outcomes: Outcomes, axes: list[KnobAxis]) -> st
              f"{int(np.nansum(success))}/{int(np.isfinite(success).sum())}"]
         )  # fmt: skip
     header = ["planner", "mean rank", "knobs ranked first", "nominal median reward"]
-    return _table([*header, "nominal successes"], rows)
+    return markdown_table([*header, "nominal successes"], rows)
 
 
 def _unstable_part(sweep: Sweep, outcomes: Outcomes, axes: list[KnobAxis]) -> str:
@@ -448,7 +455,7 @@ def _unstable_part(sweep: Sweep, outcomes: Outcomes, axes: list[KnobAxis]) -> st
         "episode stops with no reward). They are left out of the reward, parameter-error and "
         "out-of-bound figures, count as failures in the success rate and as a reward of -inf in "
         "the ranking. Per planner, of the nominal episodes and of each knob's other "
-        "conditions together:\n\n" + _table(["knob", *sweep.planners], rows)
+        "conditions together:\n\n" + markdown_table(["knob", *sweep.planners], rows)
     )
 
 
@@ -469,4 +476,4 @@ def _knob_table(sweep: Sweep, outcomes: Outcomes, axis: KnobAxis) -> str:
             unstable = int(np.nansum(outcomes.unstable[code, pi]))
             cells.append(cell + (f", {unstable} unstable" if unstable else ""))
         rows.append(cells)
-    return _table(["condition (value)", *sweep.planners], rows)
+    return markdown_table(["condition (value)", *sweep.planners], rows)

@@ -1,6 +1,6 @@
-"""The report's sections on cross-entropy tunings (specs of kind ``tuning``, ``tune.py``):
-one section per tuning run, however many iteration specs it stored, in place of a sweep
-section per iteration.
+"""The report's sections on cross-entropy tunings (specs of kind ``tuning``,
+``experiments/tune.py``): one section per tuning run, however many iteration specs it
+stored, in place of a sweep section per iteration.
 
 The iteration specs of a run are grouped by their name (``<name>.<run>.iter<NN>``). The
 history is retraced from the store as ``dualctrl tune`` traced it: the initial distribution
@@ -15,12 +15,12 @@ from __future__ import annotations
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.ticker import MaxNLocator
 
+from dualctrl_sim.experiments.report.base import Sweep, markdown_table, save_png, write_csv
 from dualctrl_sim.experiments.tune import (
     HYPERPARAMETERS,
     candidate_scores,
@@ -29,9 +29,6 @@ from dualctrl_sim.experiments.tune import (
     split_spec_name,
 )
 from planners.cem import CrossEntropyResult, CrossEntropySettings, elite_indices, search
-
-if TYPE_CHECKING:
-    from dualctrl_sim.experiments.report import Sweep
 
 PAPER_MCTS = (22, 5, 12, 27)  # the paper's tuned mean for MCTS
 COLOURS = ("tab:red", "tab:blue", "tab:green", "tab:purple")
@@ -60,13 +57,11 @@ class TuningRun:
 def tuning_sections(sweeps: list[Sweep], out: Path) -> tuple[dict[str, Path], list[str]]:
     """Write each tuning run's figure and CSV into ``out``; return the files by name and
     the runs' Markdown sections."""
-    from dualctrl_sim.experiments.report import _save, _write_csv  # it imports us
-
     paths: dict[str, Path] = {}
     parts: list[str] = []
     for run in tuning_runs(sweeps):
-        figure = _save(_figure(run), out / f"tuning_{run.slug}.png")
-        table = _write_csv(out / f"tuning_{run.slug}.csv", CSV_HEADER, _csv_rows(run))
+        figure = save_png(_figure(run), out / f"tuning_{run.slug}.png")
+        table = write_csv(out / f"tuning_{run.slug}.csv", CSV_HEADER, _csv_rows(run))
         paths[f"tuning_{run.slug}"] = figure
         paths[f"tuning_{run.slug}_csv"] = table
         parts += _section(run, figure.name, table.name)
@@ -241,6 +236,4 @@ def _iteration_table(run: TuningRun) -> str:
         )  # fmt: skip
     header = ["iteration", "distinct candidates", "best", "elite mean", "mean after",
               "sd after", "largest eigenvalue after"]  # fmt: skip
-    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    lines += ["| " + " | ".join(str(v) for v in row) + " |" for row in rows]
-    return "\n".join(lines)
+    return markdown_table(header, rows)

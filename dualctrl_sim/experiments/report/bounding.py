@@ -6,26 +6,30 @@ in decision time."""
 from __future__ import annotations
 
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
-if TYPE_CHECKING:  # the report imports this module
-    from dualctrl_sim.experiments.report import Group, Sweep
+from dualctrl_sim.experiments.claims import mean_sem
+from dualctrl_sim.experiments.report.base import (
+    Group,
+    Sweep,
+    markdown_table,
+    new_figure,
+    planner_colour,
+    save_png,
+)
 
 
 def write_bounding_figure(sweep: Sweep, table: dict[str, Any], out: Path) -> Path:
     """``bounding_<slug>.png``: percent of steps outside the bound and median total reward
     against the desired bound, without and with the heuristic, per planner; the paper's
     percentages beside ours (its rewards are on another scale, so they are left out)."""
-    from dualctrl_sim.experiments.claims import mean_sem
-    from dualctrl_sim.experiments.report import _colour, _figure, _save
-
     settings = {c["name"]: c["scenario"] for c in sweep.spec["conditions"]}
     bounds = sorted({s["state_bound"] for s in settings.values()})
-    fig, (outside, reward) = _figure(11.0, 2)
+    fig, (outside, reward) = new_figure(11.0, 2)
     for index, planner in enumerate(sweep.planners):
-        colour = _colour(planner, index)
+        colour = planner_colour(planner, index)
         for on, style, label in ((False, ":", "without"), (True, "-", "with heuristic")):
             percents, sems, medians = [], [], []
             for bound in bounds:
@@ -51,7 +55,7 @@ def write_bounding_figure(sweep: Sweep, table: dict[str, Any], out: Path) -> Pat
         ax.set_xticks(bounds)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
-    return _save(fig, out / f"bounding_{sweep.slug}.png")
+    return save_png(fig, out / f"bounding_{sweep.slug}.png")
 
 
 def _mask(
@@ -68,8 +72,6 @@ def bounding_section(sweep: Sweep, table: dict[str, Any]) -> list[str]:
     """Markdown: per planner, one row per desired bound with the percent of steps outside
     it without and with the heuristic (ours and the paper's), the rewards, and the median
     decision times."""
-    from dualctrl_sim.experiments.report import _table
-
     settings = {c["name"]: c["scenario"] for c in sweep.spec["conditions"]}
     paper = dict(zip(table["bounds"], range(len(table["bounds"])), strict=True))
     parts = [
@@ -103,7 +105,7 @@ def bounding_section(sweep: Sweep, table: dict[str, Any]) -> list[str]:
             "with - without, paired", "reward without", "reward with heuristic",
             "paper (with)", "decision ms, without", "decision ms, with",
         ]  # fmt: skip
-        parts.append(f"`{planner}`:\n\n" + _table(header, rows))
+        parts.append(f"`{planner}`:\n\n" + markdown_table(header, rows))
     return parts
 
 
@@ -125,8 +127,6 @@ def _percent(
     sweep: Sweep, settings: dict[str, dict[str, Any]], planner: str, bound: float, on: bool
 ) -> str:
     """Mean ± SEM over the finished episodes of their percent of steps out of bound."""
-    from dualctrl_sim.experiments.claims import mean_sem
-
     mask = _mask(sweep, settings, planner, bound, on)
     mean, sem, n = mean_sem(sweep.cols["out_of_bound_fraction"][mask & sweep.ok] * 100)
     return "-" if n == 0 else f"{mean:.1f}% ± {sem:.1f}"
@@ -137,7 +137,6 @@ def _paired(sweep: Sweep, settings: dict[str, dict[str, Any]], planner: str, bou
     trials whose world is the same with and without it (the same seed: a spec with shared
     worlds), mean ± SE, and in how many of them it lowered the share; "-" when no trial
     is paired."""
-    from dualctrl_sim.experiments.claims import mean_sem
 
     def by_trial(on: bool) -> dict[int, tuple[int, float]]:
         mask = _mask(sweep, settings, planner, bound, on) & sweep.ok

@@ -1,0 +1,132 @@
+"""The report of a results store: ``report.md`` with its figures (PNG) and tables (CSV).
+
+For every sweep it draws total reward against the swept field and the time-domain figure
+(``paper.py``), a stress test its degradation figures (``stress.py``), the paper's Table II
+its own figure (``bounding.py``) and each tuning run its history (``tuning.py``); across
+sweeps the planners' decision times, the UKF divergence counts (``overview.py``) and the
+paper's claims tested on the stored episodes (``paper.py``). Every file is written
+atomically; ``report.md`` last.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from dualctrl_sim.experiments.report.base import (
+    EPISODE_CSV,
+    PAPER_VALUES,
+    SUMMARY_CSV,
+    Sweep,
+    load_sweeps,
+    save_png,
+    write_csv,
+)
+from dualctrl_sim.experiments.report.bounding import bounding_section, write_bounding_figure
+from dualctrl_sim.experiments.report.overview import (
+    counts_table,
+    decision_figure,
+    decision_section,
+    decision_times,
+    divergence_section,
+    episode_rows,
+    reproduce_section,
+    summary_rows,
+)
+from dualctrl_sim.experiments.report.paper import (
+    claims_section,
+    reward_figure,
+    sweep_section,
+    time_domain_figure,
+)
+from dualctrl_sim.experiments.report.stress import stress_section, write_stress_figures
+from dualctrl_sim.experiments.report.tuning import tuning_sections
+from dualctrl_sim.experiments.store import ResultsStore
+from dualctrl_sim.results import write_atomic
+from dualctrl_sim.scenario import ConfigError
+
+
+def write_report(db_path: str | Path, out_dir: str | Path) -> dict[str, Path]:
+    """Write the report of every sweep in the store at ``db_path`` into ``out_dir``; returns
+    the files written by name (``report`` is the Markdown file)."""
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"report folder is a file: {out}")
+    with ResultsStore(db_path, create=False) as store:
+        if store.count() == 0:
+            raise ConfigError(f"{db_path}: no episodes stored yet; run `dualctrl sweep` first")
+        sweeps = load_sweeps(store)
+    tunings = [s for s in sweeps if s.spec["kind"] == "tuning"]  # one section per tuning run
+    sweeps = [s for s in sweeps if s.spec["kind"] != "tuning"]
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ConfigError(f"cannot create the report folder {out}: {exc.strerror}") from None
+    paper = tomllib.loads(PAPER_VALUES.read_text())
+    paths: dict[str, Path] = {}
+    if sweeps:  # tunings have a CSV of their own
+        paths["episodes"] = write_csv(out / "episodes.csv", EPISODE_CSV, episode_rows(sweeps))
+        paths["summary"] = write_csv(out / "summary.csv", SUMMARY_CSV, summary_rows(sweeps))
+    for sweep in sweeps:
+        if sweep.spec["kind"] == "stress":  # its own figures (stress.py)
+            paths |= write_stress_figures(sweep, out)
+            continue
+        figure = paper["figures"].get(sweep.spec["paper_figure"])
+        paths[f"reward_{sweep.slug}"] = save_png(
+            reward_figure(sweep, figure), out / f"reward_{sweep.slug}.png"
+        )
+        paths[f"time_domain_{sweep.slug}"] = save_png(
+            time_domain_figure(sweep), out / f"time_domain_{sweep.slug}.png"
+        )
+        if sweep.spec["paper_figure"] == "bounding":
+            table = paper["tables"]["bounding"]
+            paths[f"bounding_{sweep.slug}"] = write_bounding_figure(sweep, table, out)
+    tuning_paths, tuning_parts = tuning_sections(tunings, out)
+    paths |= tuning_paths
+    decisions = decision_times(sweeps)
+    if sweeps:
+        paths["decision_time"] = save_png(decision_figure(decisions), out / "decision_time.png")
+    text = _markdown(Path(db_path), sweeps, paper, decisions, paths, tuning_parts)
+    paths["report"] = out / "report.md"
+    write_atomic(paths["report"], lambda fh: fh.write(text.encode()))
+    return paths
+
+
+def _markdown(
+    db: Path,
+    sweeps: list[Sweep],
+    paper: dict[str, Any],
+    decisions: dict[str, np.ndarray],
+    paths: dict[str, Path],
+    tuning_parts: list[str],
+) -> str:
+    total = sum(len(s.rows) for s in sweeps)
+    unstable = sum(int(np.sum(~s.ok)) for s in sweeps)
+    now = datetime.now(UTC).isoformat(timespec="seconds")
+    parts = ["# Dual-control benchmark report"]
+    if sweeps:  # a store of tunings alone has only their sections
+        parts += [
+            f"Store `{db}`: {total} episodes ({unstable} unstable) in {len(sweeps)} sweep(s); "
+            f"written {now}. Tables: [episodes.csv]({paths['episodes'].name}) (one row per "
+            f"episode), [summary.csv]({paths['summary'].name}) (per sweep, condition and "
+            "planner). Unstable episodes (the simulation blew up) are counted, not averaged.",
+            counts_table(sweeps),
+        ]
+    for sweep in sweeps:
+        if sweep.spec["kind"] == "stress":
+            parts += stress_section(sweep)
+        else:
+            parts += sweep_section(sweep, paper["figures"].get(sweep.spec["paper_figure"]))
+        if sweep.spec["paper_figure"] == "bounding":
+            parts += bounding_section(sweep, paper["tables"]["bounding"])
+    parts += tuning_parts
+    if sweeps:
+        parts += decision_section(decisions, paths["decision_time"].name)
+        parts += divergence_section(sweeps)
+        parts += claims_section(sweeps, paper)
+        parts += reproduce_section(sweeps)
+    return "\n\n".join(parts) + "\n"
