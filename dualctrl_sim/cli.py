@@ -177,9 +177,10 @@ def _add_world_options(
         help="any scenario field (repeatable; VALUE in TOML syntax, a bare word as a string; "
         "docs/fields.md lists them)",
     )
-    if model:
-        _add_field_option(parser, "discretisation")
-    _add_field_option(parser, "seed")
+    for option, name in SCENARIO_OPTIONS.items():
+        world = FIELDS[name].metadata["group"] == "world" and option != "truth"
+        if world and (model or name != "discretisation"):
+            _add_field_option(parser, option)
 
 
 def _add_scenario_options(parser: Any, group: str) -> None:

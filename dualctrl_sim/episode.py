@@ -12,12 +12,11 @@ from collections.abc import Callable, Collection
 import numpy as np
 
 from dualctrl_sim.episode_log import EpisodeLog, decide
-from dualctrl_sim.model import N_HYPER
 from dualctrl_sim.policies import PolicySetup
 from dualctrl_sim.results import EpisodeResult
 from dualctrl_sim.scenario import Scenario
-from dualctrl_sim.truth import Truth, make_truth
-from planners.base import GaussianBelief, Planner, TreePlanner
+from dualctrl_sim.truth import make_truth
+from planners.base import Planner, TreePlanner
 
 STREAMS = ("initial", "truth", "planner")
 
@@ -53,7 +52,7 @@ def run_episode(
     log.start(world.state(), belief)
     for t in range(scenario.steps):
         _request_tree(policy.planner, t in tree_steps)
-        seen = _seen(policy, belief, world)
+        seen = policy.seen(belief, world.state())
         decision = decide(policy.planner, policy.name, seen, rngs["planner"], t, scenario.u_bound)
         observation = world.step(decision.u)
         filtered = estimator.step(belief, decision.u, observation)
@@ -62,13 +61,6 @@ def run_episode(
         if progress is not None:
             progress(1)
     return log.result()
-
-
-def _seen(policy: PolicySetup, belief: GaussianBelief, world: Truth) -> GaussianBelief:
-    """What the planner decides on: the belief, or for the oracle the true hyperstate."""
-    if policy.observes_truth:
-        return GaussianBelief(world.state(), np.zeros((N_HYPER, N_HYPER)))
-    return belief
 
 
 def _request_tree(planner: Planner, wanted: bool) -> None:

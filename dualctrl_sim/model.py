@@ -304,6 +304,29 @@ def reward_compiled(
 
 
 @njit(cache=True, error_model="numpy")
+def expected_reward_compiled(
+    mean: np.ndarray, cov: np.ndarray, u: np.ndarray, state_w: np.ndarray, input_w: np.ndarray
+) -> float:
+    """The reward's expectation over a Gaussian belief ``N(mean, cov)`` of the hyperstate:
+    ``E|x_i| = sigma 2 phi(mu / sigma) + mu erf(mu / (sigma sqrt 2))`` per state component
+    (``|mu|`` where the variance is zero), the input's term as it is."""
+    total = 0.0
+    for i in range(6):
+        mu, var = mean[i], cov[i, i]
+        if var > 0.0:
+            sigma = math.sqrt(var)
+            t = mu / sigma
+            expected = sigma * math.sqrt(2.0 / math.pi) * math.exp(-0.5 * t * t)
+            expected += mu * math.erf(t / math.sqrt(2.0))
+        else:
+            expected = abs(mu)
+        total += state_w[i] * expected
+    for i in range(3):
+        total += input_w[i] * abs(u[i])
+    return -total
+
+
+@njit(cache=True, error_model="numpy")
 def clip_parameters_into(xi: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> None:
     """Truncate the 5 parameters of a hyperstate (in place) to ``[lower, upper]``."""
     for i in range(5):

@@ -9,7 +9,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from dualctrl_sim.model import N_INPUT, N_STATE
+from dualctrl_sim.model import N_HYPER, N_INPUT, N_STATE
 from dualctrl_sim.problem import BoxPushProblem
 from dualctrl_sim.scenario import ConfigError, Scenario
 from planners.actions import (
@@ -19,7 +19,7 @@ from planners.actions import (
     mpc_mean_actions,
     uniform_actions,
 )
-from planners.base import Planner
+from planners.base import GaussianBelief, Planner
 from planners.bounding import bounded_actions
 from planners.leaf_values import (
     immediate_reward_value,
@@ -33,17 +33,39 @@ from planners.qmdp import qmdp_settings
 from planners.rollout import RolloutPlanner
 from planners.tree_search import Plugin, SearchSettings, TreeSearchPlanner
 
+# What of the true hyperstate an oracle is handed in place of its belief: all of it (the
+# paper's MPC oracle), or the parameters or the physical state alone (the references that
+# split the oracle's margin into what knowing each is worth).
+KNOWN = {
+    "nothing": slice(0, 0),
+    "everything": slice(0, N_HYPER),
+    "parameters": slice(N_STATE, N_HYPER),
+    "state": slice(0, N_STATE),
+}
+
 
 @dataclass(frozen=True)
 class PolicySetup:
-    """A planner and how the episode feeds it: ``observes_truth`` hands it the true
-    hyperstate instead of the belief (the oracle); ``filter_noise_factor`` inflates the
-    process noise of the episode's UKF (cautious MPC)."""
+    """A planner and how the episode feeds it: ``knows`` which part of the true hyperstate
+    replaces the belief's (``KNOWN``; "everything" for the oracle), ``filter_noise_factor``
+    inflates the process noise of the episode's UKF (cautious MPC)."""
 
     name: str
     planner: Planner
-    observes_truth: bool = False
+    knows: str = "nothing"
     filter_noise_factor: float = 1.0
+
+    def seen(self, belief: GaussianBelief, truth: np.ndarray) -> GaussianBelief:
+        """What the planner decides on: the belief, with the known part of the truth in
+        place of its mean (and no uncertainty left about it)."""
+        part = KNOWN[self.knows]
+        if part.stop == part.start:
+            return belief
+        mean, cov = belief.mean.copy(), belief.cov.copy()
+        mean[part] = truth[part]
+        cov[part, :] = 0.0
+        cov[:, part] = 0.0
+        return GaussianBelief(mean, cov)
 
 
 def _mpc(problem: BoxPushProblem) -> MPCPlanner:
@@ -139,7 +161,9 @@ def _bounding(problem: BoxPushProblem, candidates: Plugin) -> Plugin:
 
 POLICIES: dict[str, Callable[[BoxPushProblem], PolicySetup]] = {
     "mpc": lambda p: PolicySetup("mpc", _mpc(p)),
-    "mpc-oracle": lambda p: PolicySetup("mpc-oracle", _mpc(p), observes_truth=True),
+    "mpc-oracle": lambda p: PolicySetup("mpc-oracle", _mpc(p), knows="everything"),
+    "mpc-param-oracle": lambda p: PolicySetup("mpc-param-oracle", _mpc(p), knows="parameters"),
+    "mpc-state-oracle": lambda p: PolicySetup("mpc-state-oracle", _mpc(p), knows="state"),
     "mpc-cautious": lambda p: PolicySetup(
         "mpc-cautious", _mpc(p), filter_noise_factor=p.scenario.cautious_noise_factor
     ),

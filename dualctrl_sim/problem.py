@@ -18,6 +18,7 @@ from dualctrl_sim.model import (
     ZOH,
     clip_parameters_into,
     discretisation_flag,
+    expected_reward_compiled,
     h_compiled,
     linear_dynamics,
     linear_dynamics_zoh,
@@ -78,7 +79,9 @@ class PushData(NamedTuple):
     """What the compiled kernels of the push need: the step, the noise standard
     deviations of the generative model, the parameter bounds, the UKF's noise and weights,
     the reward weights, the input bound, the terminal covariance trace, the model's
-    discretisation (``EULER`` or ``ZOH``) and the measured channels of ``h``."""
+    discretisation (``EULER`` or ``ZOH``), the measured channels of ``h`` and whether a
+    belief's reward is the reward's expectation over the belief (else its value at the
+    mean, the paper's)."""
 
     dt: float
     noise_std: np.ndarray
@@ -96,6 +99,7 @@ class PushData(NamedTuple):
     terminal_trace: float
     discretisation: int
     channels: np.ndarray
+    expected_reward: bool
 
 
 @njit(cache=True)
@@ -110,14 +114,14 @@ def _generate(d, mean, cov, u, normals):
         mean, cov, u, z, d.dt, d.q, d.r, d.wm, d.wc, d.gamma, d.lower, d.upper,
         d.discretisation, d.channels,
     )  # fmt: skip
-    return new_mean, new_cov, reward_compiled(mean, u, d.state_w, d.input_w)
+    return new_mean, new_cov, _reward(d, mean, cov, u)
 
 
 @njit(cache=True)
 def _propagate(d, mean, cov, u):
     """QMDP's step: the mean hyperstate stepped by ``f`` without noise, and R(mean, u)."""
     nxt = step_compiled(mean, u, d.dt, d.discretisation)
-    return nxt, reward_compiled(mean, u, d.state_w, d.input_w)
+    return nxt, _reward(d, mean, cov, u)
 
 
 @njit(cache=True)
@@ -126,7 +130,10 @@ def _is_terminal(d, mean, cov):
 
 
 @njit(cache=True)
-def _reward(d, mean, u):
+def _reward(d, mean, cov, u):
+    """A belief's reward: R at its mean (the paper), or R's expectation over it."""
+    if d.expected_reward:
+        return expected_reward_compiled(mean, cov, u, d.state_w, d.input_w)
     return reward_compiled(mean, u, d.state_w, d.input_w)
 
 
@@ -168,7 +175,7 @@ class BoxPushProblem:
             q, r, wm, wc, float(gamma), scenario.reward_weights.state_vector(),
             scenario.reward_weights.input_vector(), scenario.u_bound,
             float(scenario.terminal_cov_trace), discretisation_flag(f.discretisation),
-            np.array(f.channels, dtype=np.int64),
+            np.array(f.channels, dtype=np.int64), scenario.belief_reward == "expected",
         )  # fmt: skip
         self.noise_size = noise_size(len(f.channels))
 
@@ -180,8 +187,9 @@ class BoxPushProblem:
         )  # fmt: skip
 
     def reward(self, belief: GaussianBelief, u: np.ndarray) -> float:
-        """The paper's reward on the belief mean: R(x_hat, u)."""
-        return _reward(self._data, belief.mean, np.asarray(u, dtype=float))
+        """A belief's reward as the scenario's ``belief_reward`` says: the paper's R(x_hat, u)
+        on the belief mean, or R's expectation over the belief."""
+        return _reward(self._data, belief.mean, belief.cov, np.asarray(u, dtype=float))
 
     def is_terminal(self, belief: GaussianBelief) -> bool:
         """A belief whose covariance trace exceeds the scenario's threshold is terminal."""

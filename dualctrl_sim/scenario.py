@@ -56,6 +56,7 @@ RANDOM_ACTIONS = ("independent", "diagonal")
 # estimate (the authors' code: the truth starts at the prior mean, all ones).
 INITIAL_DRAWS = ("truth", "estimate")
 BOUND_FALLBACKS = ("last", "smallest")  # planners.bounding.FALLBACKS
+BELIEF_REWARDS = ("mean", "expected")
 # An episode keeps (steps + 1) 11 x 11 covariances and more per step: this many steps
 # take about 100 MB, which every machine the benchmark runs on can hold.
 MAX_STEPS = 100_000
@@ -214,6 +215,12 @@ class Scenario:
         "mpc-cautious: the filter's process noise times this",
         option="cautious_factor", group="episode",
     )  # fmt: skip
+    belief_reward: str = setting(
+        "mean",
+        Choice(BELIEF_REWARDS),
+        "a belief's reward in the planners' belief MDP: R at the belief mean (the paper's "
+        "approximation) or R's expectation over the belief (a POMDP's belief reward)",
+    )
     terminal_cov_trace: float = setting(
         1000.0,
         _POSITIVE,
@@ -326,6 +333,12 @@ class Scenario:
         "steps per rollout (the candidate's own first), then the CE-MPC plan's value",
         option="rollout_horizon", group="rollout",
     )  # fmt: skip
+    rollout_confidence: float = setting(
+        RolloutSettings.confidence, Real(0.0, 100.0),
+        "a candidate replaces the CE-MPC input only if it beats it by this many standard "
+        "errors of the paired difference (0: the best mean wins)",
+        option="rollout_confidence", group="rollout",
+    )  # fmt: skip
     rollout_discount: float = setting(
         RolloutSettings.discount, Real(0.0, 1.0, low_open=True, high_open=True),
         "the rollout planner's discount factor", option="rollout_discount", group="rollout",
@@ -383,6 +396,7 @@ class Scenario:
             samples=self.rollout_samples,
             horizon=self.rollout_horizon,
             discount=self.rollout_discount,
+            confidence=self.rollout_confidence,
         )
 
     def __post_init__(self) -> None:

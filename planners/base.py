@@ -57,7 +57,8 @@ class TreeModel(NamedTuple):
     - ``propagate(data, mean, cov, u) -> (mean', reward)``: the mean stepped by the
       deterministic model, as if it were the true state (QMDP below the root).
     - ``is_terminal(data, mean, cov) -> bool``: planning stops at this belief.
-    - ``reward(data, mean, u) -> float``: the reward of ``u`` at a belief with this mean.
+    - ``reward(data, mean, cov, u) -> float``: the reward of ``u`` at the belief
+      ``N(mean, cov)`` (the same as ``generate`` returns).
     - ``linearise(data, state) -> (A, B, x0, state_weights, input_weights, u_max)``: the
       linear model with L1 cost at a point of the state space, as in
       :class:`LinearL1Model` (for MPC proposals inside the tree).

@@ -31,7 +31,7 @@ from planners.tree_search import Plugin, zero_input
 def immediate_value(params, model, mean, cov, remaining, rng):
     """``R(b, 0) / (1 - discount)``."""
     scale, zero = params
-    return scale * model.reward(model.data, mean, zero)
+    return scale * model.reward(model.data, mean, cov, zero)
 
 
 def immediate_reward_value(model: TreeModel, discount: float) -> Plugin:
@@ -55,7 +55,7 @@ def rollout_value(params, model, mean, cov, remaining, rng):
         weight *= discount
     if model.is_terminal(model.data, mean, cov):
         return total
-    return total + weight * scale * model.reward(model.data, mean, zero)
+    return total + weight * scale * model.reward(model.data, mean, cov, zero)
 
 
 def rollout_value_estimate(model: TreeModel, policy: Plugin, discount: float) -> Plugin:
@@ -101,7 +101,7 @@ def _mpc_value_at(work, model, mean, cov, discount, tail_scale, zero, counts):
     if ok:
         return _plan_return(work, x0, wx, wu, discount, tail_scale)
     counts[1] += 1
-    return tail_scale * model.reward(model.data, mean, zero)
+    return tail_scale * model.reward(model.data, mean, cov, zero)
 
 
 @njit(inline="always")

@@ -38,7 +38,9 @@ class RolloutSettings:
     of them drawn uniformly from the box, the rest perturbations of the base input with a
     standard deviation of ``perturbation`` times the box's half-width), how many rollouts
     per candidate (``samples``), how many steps each (``horizon``, the candidate's own
-    included) and the ``discount``."""
+    included) and the ``discount``. A candidate replaces the base policy's input only if its
+    mean return beats the base's by more than ``confidence`` standard errors of their
+    paired difference (0: the best mean wins)."""
 
     candidates: int = 8
     uniform: int = 3
@@ -46,6 +48,7 @@ class RolloutSettings:
     samples: int = 8
     horizon: int = 10
     discount: float = 0.99
+    confidence: float = 2.0
 
     def __post_init__(self) -> None:
         for name in ("candidates", "samples", "horizon"):
@@ -62,14 +65,16 @@ class RolloutSettings:
             )
         if not 0 < self.discount < 1:
             raise ValueError(f"discount: must be in (0, 1), got {self.discount}")
+        if not (math.isfinite(self.confidence) and self.confidence >= 0):
+            raise ValueError(f"confidence: must be non-negative, got {self.confidence}")
 
 
 @njit  # not cached: it takes kernels as arguments (see planners.tree_search)
 def _decide(
-    model, base, base_params, tail, tail_params, mean, cov, settings, rng, candidates, scores,
+    model, base, base_params, tail, tail_params, mean, cov, settings, rng, candidates, returns,
 ):  # fmt: skip
-    """Draw the candidates into ``candidates`` and their mean discounted returns into
-    ``scores``."""
+    """Draw the candidates into ``candidates`` and the discounted return of each of their
+    rollouts into ``returns`` (candidates x samples)."""
     count, uniform, perturbation, samples, horizon, discount = settings
     low, high = model.u_low, model.u_high
     candidates[0] = base(base_params, model, mean, cov, rng)
@@ -81,7 +86,6 @@ def _decide(
         candidates[k] = np.minimum(np.maximum(u, low), high)
     normals = rng.standard_normal((samples, horizon, model.noise_size))
     for k in range(count):
-        total = 0.0
         for m in range(samples):
             b_mean, b_cov = mean, cov
             ret, weight = 0.0, 1.0
@@ -96,8 +100,7 @@ def _decide(
                 weight *= discount
             if not ended:
                 ret += weight * tail(tail_params, model, b_mean, b_cov, 0, rng)
-            total += ret
-        scores[k] = total / samples
+            returns[k, m] = ret
 
 
 class RolloutPlanner:
@@ -136,10 +139,10 @@ class RolloutPlanner:
         mean = np.array(belief.mean, dtype=float)
         cov = np.array(belief.cov, dtype=float)
         candidates = np.empty((s.candidates, self.model.u_low.size))
-        scores = np.empty(s.candidates)
+        returns = np.empty((s.candidates, s.samples))
         compiled = (s.candidates, s.uniform, s.perturbation, s.samples, s.horizon, s.discount)
         arguments = (self.model, self.base.kernel, self.base.params, self.tail.kernel,
-                     self.tail.params, mean, cov, compiled, rng, candidates, scores)  # fmt: skip
+                     self.tail.params, mean, cov, compiled, rng, candidates, returns)  # fmt: skip
         if self._kernel is None:  # compile before the clock starts
             start = time.perf_counter()
             self._kernel = _decide.compile(tuple(numba.typeof(v) for v in arguments))
@@ -147,7 +150,8 @@ class RolloutPlanner:
         start = time.perf_counter()
         self._kernel(*arguments)
         elapsed = time.perf_counter() - start
-        chosen = int(np.argmax(scores))
+        scores = returns.mean(axis=1)
+        chosen = _choice(returns, s.confidence)
         stats = TreeStatistics(
             iterations=s.candidates * s.samples,
             belief_nodes=1,
@@ -169,3 +173,17 @@ class RolloutPlanner:
 
     def reset(self) -> None:
         """Nothing is carried between decisions."""
+
+
+def _choice(returns: np.ndarray, confidence: float) -> int:
+    """The candidate of best mean return among those that beat the base policy's (row 0)
+    by more than ``confidence`` standard errors of the paired difference; the base's own
+    when none does."""
+    scores = returns.mean(axis=1)
+    if confidence == 0.0 or returns.shape[1] < 2:
+        return int(np.argmax(scores))
+    differences = returns - returns[0]
+    standard_error = differences.std(axis=1, ddof=1) / np.sqrt(returns.shape[1])
+    better = differences.mean(axis=1) > confidence * standard_error
+    better[0] = True
+    return int(np.argmax(np.where(better, scores, -np.inf)))

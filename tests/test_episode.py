@@ -76,9 +76,9 @@ class RecordingPlanner:
 
 def test_the_oracle_is_shown_the_true_hyperstate_and_others_the_belief():
     s = Scenario(steps=5)
-    for observes_truth, source in ((True, "true_hyperstate"), (False, "belief_mean")):
+    for knows, source in (("everything", "true_hyperstate"), ("nothing", "belief_mean")):
         planner = RecordingPlanner()
-        result = run_episode(s, PolicySetup("rec", planner, observes_truth=observes_truth))
+        result = run_episode(s, PolicySetup("rec", planner, knows=knows))
         np.testing.assert_array_equal(np.array(planner.seen), getattr(result, source)[:-1])
 
 

@@ -273,6 +273,7 @@ def test_a_schema_1_store_reads_with_defaults_and_is_migrated_when_written(tmp_p
     connection = sqlite3.connect(path)  # what a store written before schema 2 looks like
     connection.execute("ALTER TABLE specs DROP COLUMN kind")
     connection.execute("ALTER TABLE episodes DROP COLUMN success")
+    connection.execute("DROP TABLE variants")
     connection.execute("PRAGMA user_version=1")
     connection.commit()
     connection.close()
@@ -283,5 +284,57 @@ def test_a_schema_1_store_reads_with_defaults_and_is_migrated_when_written(tmp_p
     with ResultsStore(path) as store:
         assert store.add_episode(_row(trial=1, success=1))
         assert [e["success"] for e in store.episodes("h")] == [None, 1]
+        assert store.variants("h") == {}
     version = sqlite3.connect(path).execute("PRAGMA user_version").fetchone()[0]
-    assert version == 2
+    assert version == 3
+
+
+VARIANT = """
+[variants.mpc-short]
+planner = "mpc"
+mpc_horizon = 6
+"""
+
+
+def test_a_variant_runs_its_planner_with_its_fields_on_the_same_worlds(tmp_path):
+    plain = load_spec(write_spec(tmp_path, SPEC.format(planners='["mpc"]')))
+    text = SPEC.format(planners='["mpc", "mpc-short"]') + VARIANT
+    spec = load_spec(write_spec(tmp_path, text, "variant.toml"))
+    assert spec.spec_hash == plain.spec_hash  # a variant changes planners, not worlds
+    tasks = {(t.planner, t.condition, t.trial): t for t in spec.tasks()}
+    for (planner, condition, trial), task in tasks.items():
+        other = tasks["mpc" if planner == "mpc-short" else "mpc-short", condition, trial]
+        assert task.seed == other.seed and task.policy == "mpc"
+        assert task.scenario.mpc_horizon == (6 if planner == "mpc-short" else 12)
+        assert task.scenario.replace(mpc_horizon=12) == other.scenario.replace(mpc_horizon=12)
+
+
+@pytest.mark.parametrize(
+    ("variants", "planners", "message"),
+    [
+        (VARIANT, '["mpc"]', "[variants.mpc-short] is not among [sweep] planners"),
+        ('[variants.mpc]\nplanner = "mpc"\n', '["mpc"]', "a variant needs a name of its own"),
+        ("[variants.v]\nmpc_horizon = 6\n", '["v"]', "[variants.v] planner: expected"),
+        ('[variants.v]\nplanner = "nope"\n', '["v"]', "unknown planner 'nope'"),
+        ('[variants.v]\nplanner = "mpc"\nhorizon = 6\n', '["v"]', "unknown setting 'horizon'"),
+        ('[variants.v]\nplanner = "mpc"\nmpc_horizon = 0\n', '["v"]', "mpc_horizon: must be"),
+        ('[variants.v]\nplanner = "mpc"\nseed = 2\n', '["v"]', "[variants.v] seed"),
+    ],
+)
+def test_bad_variants_are_one_clear_error(tmp_path, variants, planners, message):
+    with pytest.raises(ConfigError) as caught:
+        load_spec(write_spec(tmp_path, SPEC.format(planners=planners) + variants))
+    assert message in str(caught.value)
+
+
+def test_the_store_refuses_a_variant_whose_fields_changed(tmp_path):
+    text = SPEC.format(planners='["mpc", "mpc-short"]')
+    spec = load_spec(write_spec(tmp_path, text + VARIANT))
+    changed = load_spec(write_spec(tmp_path, text + VARIANT.replace("= 6", "= 7"), "b.toml"))
+    with ResultsStore(tmp_path / "r.sqlite") as store:
+        store.register(spec)
+        store.register(spec)  # the same variant again: fine
+        with pytest.raises(ConfigError, match="variant 'mpc-short' of sweep 'unit' was stored"):
+            store.register(changed)
+        assert store.variants(spec.spec_hash) == {"mpc-short": ("mpc", {"mpc_horizon": 6})}
+        assert store.specs()[0]["variants"] == {"mpc-short": ("mpc", {"mpc_horizon": 6})}

@@ -30,6 +30,9 @@ def random_problem(rng):
         Scenario(process_noise=0.03, filter_meas_noise=1e-3),
         Scenario(discretisation="zoh"),
         Scenario(discretisation="zoh", filter_meas_noise=1e-3),
+        Scenario(sensors="no-accel", filter_meas_noise=1e-4),
+        Scenario(sensors="pose", filter_meas_noise=1e-2),
+        Scenario(sensors="pose", discretisation="zoh"),
     ],
 )
 def test_fast_path_equals_filterpy(scenario):
@@ -37,6 +40,7 @@ def test_fast_path_equals_filterpy(scenario):
     rng = np.random.default_rng(42)
     for _ in range(250):
         belief, u, z = random_problem(rng)
+        z = z[list(scenario.channels)]
         a, b = fast.step(belief, u, z), ref.step(belief, u, z)
         scale_m = max(1.0, np.max(np.abs(b.belief.mean)))
         np.testing.assert_allclose(a.belief.mean, b.belief.mean, rtol=1e-8, atol=1e-8 * scale_m)

@@ -2,8 +2,12 @@
 compiled tree models (``planners.base.TreeModel``).
 
 ``drift_to_zero``: a 1-D state; the belief mean moves by the input plus a random
-innovation; the reward is ``-|x|``. From ``x = 3`` with inputs in ``{-1, 0, 1}`` the best
-first action is ``-1``.
+innovation; the reward is ``-|x|`` (times a scale). From ``x = 3`` with inputs in
+``{-1, 0, 1}`` the best first action is ``-1``.
+
+``double_integrator``: position and velocity under a force, the belief mean stepped
+deterministically (Euler, ``dt``), the reward ``-(w_x.|x| + w_u |u|)``: its linearisation
+is exact, so the MPC leaf value can be checked against a linear program.
 
 ``unknown_gain_sign``: ``x' = x + theta u + w``, ``z = x' + v``, with the gain ``theta``
 unknown (prior ``N(0, 1)``, truly +1 or -1). The hyperstate ``(x, theta)`` has an exact
@@ -28,12 +32,12 @@ UNIT_BOX = (np.array([-1.0]), np.array([1.0]))
 
 @njit(cache=True)
 def _drift_generate(data, mean, cov, u, normals):
-    return mean + u + data[0] * normals[:1], cov.copy(), -abs(mean[0])
+    return mean + u + data[0] * normals[:1], cov.copy(), -data[1] * abs(mean[0])
 
 
 @njit(cache=True)
 def _drift_propagate(data, mean, cov, u):
-    return mean + u, -abs(mean[0])
+    return mean + u, -data[1] * abs(mean[0])
 
 
 @njit(cache=True)
@@ -47,20 +51,56 @@ def _always_terminal(data, mean, cov):
 
 
 @njit(cache=True)
-def _drift_reward(data, mean, u):
-    return -abs(mean[0])
+def _drift_reward(data, mean, cov, u):
+    return -data[1] * abs(mean[0])
 
 
 @njit(cache=True)
 def _drift_linearise(data, x):
-    return np.eye(1), np.eye(1), x.copy(), np.ones(1), np.zeros(1), np.ones(1)
+    return np.eye(1), np.eye(1), x.copy(), np.full(1, data[1]), np.zeros(1), np.ones(1)
 
 
-def drift_to_zero(sigma: float = 0.1, terminal: bool = False) -> TreeModel:
-    """The drift-to-zero toy with innovation ``sigma`` (every belief terminal if asked)."""
+def drift_to_zero(sigma: float = 0.1, terminal: bool = False, scale: float = 1.0) -> TreeModel:
+    """The drift-to-zero toy with innovation ``sigma`` and every reward times ``scale``
+    (every belief terminal if asked)."""
     is_terminal = _always_terminal if terminal else _never_terminal
-    return TreeModel((float(sigma),), _drift_generate, _drift_propagate, is_terminal,
-                     _drift_reward, _drift_linearise, *UNIT_BOX, 1)  # fmt: skip
+    return TreeModel((float(sigma), float(scale)), _drift_generate, _drift_propagate,
+                     is_terminal, _drift_reward, _drift_linearise, *UNIT_BOX, 1)  # fmt: skip
+
+
+# -- double integrator -------------------------------------------------------------------
+
+
+@njit(cache=True)
+def _integrator_linearise(data, x):
+    dt, wx, wu = data
+    a = np.array([[1.0, dt], [0.0, 1.0]])
+    b = np.array([[0.0], [dt]])
+    return a, b, x.copy(), np.full(2, wx), np.full(1, wu), np.ones(1)
+
+
+@njit(cache=True)
+def _integrator_reward(data, mean, cov, u):
+    return -data[1] * (abs(mean[0]) + abs(mean[1])) - data[2] * abs(u[0])
+
+
+@njit(cache=True)
+def _integrator_generate(data, mean, cov, u, normals):
+    a, b, _, _, _, _ = _integrator_linearise(data, mean)
+    return a @ mean + b @ u, cov.copy(), _integrator_reward(data, mean, cov, u)
+
+
+@njit(cache=True)
+def _integrator_propagate(data, mean, cov, u):
+    a, b, _, _, _, _ = _integrator_linearise(data, mean)
+    return a @ mean + b @ u, _integrator_reward(data, mean, cov, u)
+
+
+def double_integrator(dt: float = 0.2, wx: float = 1.0, wu: float = 0.1) -> TreeModel:
+    """The 1-D double integrator with inputs in [-1, 1]."""
+    return TreeModel((float(dt), float(wx), float(wu)), _integrator_generate,
+                     _integrator_propagate, _never_terminal, _integrator_reward,
+                     _integrator_linearise, *UNIT_BOX, 1)  # fmt: skip
 
 
 @njit
@@ -104,7 +144,7 @@ def _gain_observe_with(data, x, theta, u, normals):
 
 
 @njit(cache=True)
-def _gain_reward(data, mean, u):
+def _gain_reward(data, mean, cov, u):
     return -abs(mean[0]) - data[2] * abs(u[0])
 
 
@@ -113,12 +153,12 @@ def _gain_generate(data, mean, cov, u, normals):
     x, theta = mean + np.linalg.cholesky(cov) @ normals[:2]
     _, z = _gain_observe_with(data, x, theta, u, normals[2:])
     m, p = gain_update(data, mean, cov, u, z)
-    return m, p, _gain_reward(data, mean, u)
+    return m, p, _gain_reward(data, mean, cov, u)
 
 
 @njit(cache=True)
 def _gain_propagate(data, mean, cov, u):
-    return np.array([mean[0] + mean[1] * u[0], mean[1]]), _gain_reward(data, mean, u)
+    return np.array([mean[0] + mean[1] * u[0], mean[1]]), _gain_reward(data, mean, cov, u)
 
 
 @njit(cache=True)
@@ -157,7 +197,7 @@ def gain_sign_episode(problem: UnknownGainSign, planner, seed: int, steps: int =
     total = 0.0
     for _ in range(steps):
         u, _ = planner.act(belief, planner_rng)
-        total += _gain_reward(problem.data, np.array([x]), u)
+        total += _gain_reward(problem.data, np.array([x]), np.zeros((1, 1)), u)
         x, z = gain_observe(problem.data, x, theta, u, world)
         belief = GaussianBelief(*gain_update(problem.data, belief.mean, belief.cov, u, z))
     return total

@@ -9,10 +9,15 @@ A spec file has four tables::
                   (relative to the spec) to start from a scenario file
     [grid]        scenario field -> list of values; every combination is a condition
     [[conditions]] explicit conditions: an optional ``name`` and any scenario fields
+    [variants.NAME] a planner variant: ``planner`` (a planner name) and the scenario fields
+                  it sets over every condition's (e.g. ``tree_leaf_value = "mpc"``); NAME
+                  is then a planner of the sweep like any other
 
 Each episode's seed derives from (sweep seed, condition name, trial) only, so a result does
 not depend on the planner, on the worker that ran it or on the order of the tasks, and every
-planner of a condition faces the same worlds (common random numbers). A spec built with
+planner of a condition faces the same worlds (common random numbers). A variant's fields
+change its planner's settings, never the world: they are kept out of the spec's hash, and
+the store refuses a variant whose fields changed since its episodes were stored. A spec built with
 ``shared_worlds`` (stress tests, tuning) leaves the condition out, so that trial ``k`` is
 the same world in every condition as well.
 """
@@ -35,7 +40,7 @@ SWEEP_KEYS = {
     "name", "seed", "trials", "planners", "description", "paper_figure", "time_domain",
     "shared_worlds",
 }  # fmt: skip
-TABLES = {"sweep", "scenario", "grid", "conditions"}
+TABLES = {"sweep", "scenario", "grid", "conditions", "variants"}
 SpecT = TypeVar("SpecT")
 PAPER_FIGURES = ("noise", "lower_bound", "bounding")  # two figures and Table II
 
@@ -51,8 +56,19 @@ class Condition:
 
 
 @dataclass(frozen=True)
+class Variant:
+    """A planner variant of a spec: its name, the planner it runs and the scenario fields it
+    sets over every condition's."""
+
+    name: str
+    planner: str
+    overrides: dict[str, Any]
+
+
+@dataclass(frozen=True)
 class EpisodeTask:
-    """One episode of a sweep, picklable so that any executor can run it."""
+    """One episode of a sweep, picklable so that any executor can run it: ``planner`` is
+    the name it is stored under (a variant's name), ``policy`` the planner that runs it."""
 
     spec_hash: str
     planner: str
@@ -60,6 +76,7 @@ class EpisodeTask:
     trial: int
     seed: int
     scenario: Scenario
+    policy: str
 
     @property
     def key(self) -> tuple[str, str, str, int]:
@@ -86,6 +103,7 @@ class SweepSpec:
     # True: trial k is the same world in every condition (its seed ignores the condition's
     # name), so conditions are compared on common random numbers too.
     shared_worlds: bool = False
+    variants: tuple[Variant, ...] = ()
 
     @property
     def spec_hash(self) -> str:
@@ -104,6 +122,7 @@ class SweepSpec:
     def tasks(self) -> list[EpisodeTask]:
         """Every episode of the sweep, condition by condition, trial by trial."""
         digest = self.spec_hash
+        variants = {v.name: v for v in self.variants}
         out = []
         for condition in self.conditions:
             world = "" if self.shared_worlds else condition.name
@@ -111,7 +130,14 @@ class SweepSpec:
                 seed = episode_seed(self.seed, world, trial)
                 scenario = condition.scenario.replace(seed=seed)
                 for planner in self.planners:
-                    out.append(EpisodeTask(digest, planner, condition.name, trial, seed, scenario))
+                    variant = variants.get(planner)
+                    if variant is None:
+                        task_scenario, policy = scenario, planner
+                    else:
+                        task_scenario = scenario.replace(**variant.overrides)
+                        policy = variant.planner
+                    out.append(EpisodeTask(digest, planner, condition.name, trial, seed,
+                                           task_scenario, policy))  # fmt: skip
         return out
 
 
@@ -164,7 +190,8 @@ def _parse(data: dict[str, Any], path: Path) -> SweepSpec:
     name = read_string(sweep, "name", required=True)
     seed = read_integer(sweep, "seed", minimum=0)
     trials = read_integer(sweep, "trials", minimum=1)
-    planners = read_planners(sweep.get("planners"))
+    variants = read_variants(read_table(data, "variants"))
+    planners = read_planners(sweep.get("planners"), variants=variants)
     paper_figure = read_string(sweep, "paper_figure")
     if paper_figure and paper_figure not in PAPER_FIGURES:
         raise ConfigError(
@@ -176,6 +203,7 @@ def _parse(data: dict[str, Any], path: Path) -> SweepSpec:
     shared_worlds = sweep.get("shared_worlds", False)
     if not isinstance(shared_worlds, bool):
         raise ConfigError(f"[sweep] shared_worlds: expected true or false, got {shared_worlds!r}")
+    check_variants(variants, conditions)
     names = [c.name for c in conditions]
     if time_domain and time_domain not in names:
         raise ConfigError(f"[sweep] time_domain: no condition named {time_domain!r} in {names}")
@@ -190,6 +218,7 @@ def _parse(data: dict[str, Any], path: Path) -> SweepSpec:
         paper_figure=paper_figure,
         time_domain=time_domain,
         shared_worlds=shared_worlds,
+        variants=variants,
     )
 
 
@@ -221,9 +250,12 @@ def read_integer(table: dict[str, Any], key: str, minimum: int, section: str = "
     return value
 
 
-def read_planners(value: Any, section: str = "sweep") -> tuple[str, ...]:
-    """The planner names of ``[section] planners``: known names or package.module:Class
-    (whose class must import now)."""
+def read_planners(
+    value: Any, section: str = "sweep", variants: tuple[Variant, ...] = ()
+) -> tuple[str, ...]:
+    """The planner names of ``[section] planners``: known names, package.module:Class (whose
+    class must import now) or the names of the spec's ``variants``, each of which must be
+    listed."""
     from dualctrl_sim.policies import POLICIES, user_planner_class
 
     if not isinstance(value, list) or not value or not all(isinstance(v, str) for v in value):
@@ -232,13 +264,55 @@ def read_planners(value: Any, section: str = "sweep") -> tuple[str, ...]:
         )
     if len(set(value)) != len(value):
         raise ConfigError(f"[{section}] planners: listed twice in {value}")
+    unlisted = [v.name for v in variants if v.name not in value]
+    if unlisted:
+        raise ConfigError(f"[variants.{unlisted[0]}] is not among [{section}] planners {value}")
+    named = {v.name for v in variants}
     for name in value:
-        if name not in POLICIES:
+        if name not in POLICIES and name not in named:
             try:
                 user_planner_class(name)
             except ConfigError as exc:
                 raise ConfigError(f"[{section}] planners: {exc}") from None
     return tuple(value)
+
+
+def read_variants(table: dict[str, Any]) -> tuple[Variant, ...]:
+    """The planner variants of a ``[variants]`` table: each ``[variants.NAME]`` names the
+    ``planner`` it runs (a built-in one or package.module:Class) and scenario fields."""
+    from dualctrl_sim.policies import POLICIES, user_planner_class
+
+    out = []
+    for name, fields in table.items():
+        where = f"[variants.{name}]"
+        if not isinstance(fields, dict):
+            raise ConfigError(f"{where} must be a table")
+        if name in POLICIES or ":" in name or not name:
+            raise ConfigError(f"{where}: a variant needs a name of its own, not a planner's")
+        fields = dict(fields)
+        planner = fields.pop("planner", None)
+        if not isinstance(planner, str):
+            raise ConfigError(f"{where} planner: expected the name of a planner, got {planner!r}")
+        if planner not in POLICIES:
+            try:
+                user_planner_class(planner)
+            except ConfigError as exc:
+                raise ConfigError(f"{where} planner: {exc}") from None
+        if "seed" in fields:
+            raise ConfigError(f"{where} seed: a variant changes the planner, not the world")
+        out.append(Variant(name, planner, fields))
+    return tuple(out)
+
+
+def check_variants(variants: tuple[Variant, ...], conditions: list[Condition]) -> None:
+    """Validate every variant's fields over every condition's scenario."""
+    for variant in variants:
+        for condition in conditions:
+            try:
+                condition.scenario.replace(**variant.overrides)
+            except ConfigError as exc:
+                where = f"[variants.{variant.name}] in condition {condition.name!r}"
+                raise ConfigError(f"{where}: {exc}") from None
 
 
 def base_scenario(table: dict[str, Any], path: Path, section: str = "sweep") -> dict[str, Any]:

@@ -22,7 +22,7 @@ from dualctrl_sim.experiments.spec import SweepSpec
 from dualctrl_sim.model import N_PARAM
 from dualctrl_sim.scenario import ConfigError
 
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3
 
 SCHEMA = """
 CREATE TABLE IF NOT EXISTS specs (
@@ -44,6 +44,13 @@ CREATE TABLE IF NOT EXISTS conditions (
     position INTEGER NOT NULL,
     overrides TEXT NOT NULL,           -- JSON: the fields the condition sets
     scenario TEXT NOT NULL,            -- JSON: the condition's whole scenario
+    PRIMARY KEY (spec_hash, name)
+);
+CREATE TABLE IF NOT EXISTS variants (
+    spec_hash TEXT NOT NULL REFERENCES specs(spec_hash),
+    name TEXT NOT NULL,
+    planner TEXT NOT NULL,             -- the planner the variant runs
+    overrides TEXT NOT NULL,           -- JSON: the scenario fields it sets
     PRIMARY KEY (spec_hash, name)
 );
 CREATE TABLE IF NOT EXISTS episodes (
@@ -84,6 +91,11 @@ MIGRATIONS = {
     1: (
         "ALTER TABLE specs ADD COLUMN kind TEXT NOT NULL DEFAULT 'sweep'",
         "ALTER TABLE episodes ADD COLUMN success INTEGER",
+    ),
+    2: (
+        "CREATE TABLE variants (spec_hash TEXT NOT NULL REFERENCES specs(spec_hash), "
+        "name TEXT NOT NULL, planner TEXT NOT NULL, overrides TEXT NOT NULL, "
+        "PRIMARY KEY (spec_hash, name))",
     ),
 }
 SPEC_DEFAULTS = {"kind": "sweep"}
@@ -127,7 +139,7 @@ class ResultsStore:
             self._check_schema(create)
             self._columns = {
                 table: {row[1] for row in self._db.execute(f"PRAGMA table_info({table})")}
-                for table in ("specs", "episodes")
+                for table in ("specs", "episodes", "variants")
             }
         except sqlite3.DatabaseError as exc:
             raise ConfigError(f"{self.path}: not a usable results store ({exc})") from None
@@ -171,8 +183,18 @@ class ResultsStore:
     # -- writing ---------------------------------------------------------------------------
 
     def register(self, spec: SweepSpec) -> None:
-        """Record a spec and its conditions (again: its latest planners and trial count)."""
+        """Record a spec, its conditions and its variants (again: its latest planners and
+        trial count). A variant whose planner or fields differ from those it was stored with
+        is a ConfigError, and nothing is recorded: its stored episodes would not be its."""
         now = datetime.now(UTC).isoformat(timespec="seconds")
+        stored = self.variants(spec.spec_hash)
+        for v in spec.variants:
+            if v.name in stored and stored[v.name] != (v.planner, v.overrides):
+                raise ConfigError(
+                    f"variant {v.name!r} of sweep {spec.name!r} was stored as "
+                    f"{stored[v.name]}, now {(v.planner, v.overrides)}: rename it, or use "
+                    "another store"
+                )
         with self._db:
             self._db.execute(
                 "INSERT INTO specs (spec_hash, name, kind, description, paper_figure, "
@@ -206,6 +228,13 @@ class ResultsStore:
                         json.dumps(c.scenario.to_dict(), default=str),
                     )
                     for i, c in enumerate(spec.conditions)
+                ],
+            )
+            self._db.executemany(
+                "INSERT OR IGNORE INTO variants VALUES (?,?,?,?)",
+                [
+                    (spec.spec_hash, v.name, v.planner, json.dumps(v.overrides, sort_keys=True))
+                    for v in spec.variants
                 ],
             )
 
@@ -248,8 +277,18 @@ class ResultsStore:
                 }
                 for c in conditions
             ]
+            row["variants"] = self.variants(row["spec_hash"])
             out.append(row)
         return out
+
+    def variants(self, spec_hash: str) -> dict[str, tuple[str, dict[str, Any]]]:
+        """The stored variants of a spec: name -> (planner, scenario fields)."""
+        if not self._columns["variants"]:  # a store older than variants, opened read-only
+            return {}
+        rows = self._query(
+            "SELECT name, planner, overrides FROM variants WHERE spec_hash = ?", (spec_hash,)
+        )
+        return {r["name"]: (r["planner"], json.loads(r["overrides"])) for r in rows}
 
     def episodes(
         self, spec_hash: str | None = None, columns: Iterable[str] | None = None

@@ -34,7 +34,7 @@ def run_task(task: EpisodeTask) -> dict[str, Any]:
         "steps": task.scenario.steps,
     }
     try:
-        result = run_episode(task.scenario, build_policy(task.planner, task.scenario))
+        result = run_episode(task.scenario, build_policy(task.policy, task.scenario))
     except UnstableSimulation as exc:
         row |= {"status": "unstable", "error": str(exc)}
     else:

@@ -2,7 +2,9 @@
 
 For every sweep it draws total reward against the swept field and the time-domain figure
 (``paper.py``), a stress test its degradation figures (``stress.py``), the paper's Table II
-its own figure (``bounding.py``) and each tuning run its history (``tuning.py``); across
+its own figure (``bounding.py``), a sweep with the oracle and CE-MPC the share of the
+oracle's margin each other planner recovers (``margin.py``) and each tuning run its history
+(``tuning.py``); across
 sweeps the planners' decision times, the UKF divergence counts (``overview.py``) and the
 paper's claims tested on the stored episodes (``paper.py``). Every file is written
 atomically; ``report.md`` last.
@@ -27,6 +29,14 @@ from dualctrl_sim.experiments.report.base import (
     write_csv,
 )
 from dualctrl_sim.experiments.report.bounding import bounding_section, write_bounding_figure
+from dualctrl_sim.experiments.report.margin import (
+    MARGIN_CSV,
+    has_margin,
+    margin_csv_rows,
+    margin_figure,
+    margin_section,
+    recovered,
+)
 from dualctrl_sim.experiments.report.overview import (
     counts_table,
     decision_figure,
@@ -68,6 +78,7 @@ def write_report(db_path: str | Path, out_dir: str | Path) -> dict[str, Path]:
         raise ConfigError(f"cannot create the report folder {out}: {exc.strerror}") from None
     paper = tomllib.loads(PAPER_VALUES.read_text())
     paths: dict[str, Path] = {}
+    margins: dict[str, list] = {}
     if sweeps:  # tunings have a CSV of their own
         paths["episodes"] = write_csv(out / "episodes.csv", EPISODE_CSV, episode_rows(sweeps))
         paths["summary"] = write_csv(out / "summary.csv", SUMMARY_CSV, summary_rows(sweeps))
@@ -85,12 +96,20 @@ def write_report(db_path: str | Path, out_dir: str | Path) -> dict[str, Path]:
         if sweep.spec["paper_figure"] == "bounding":
             table = paper["tables"]["bounding"]
             paths[f"bounding_{sweep.slug}"] = write_bounding_figure(sweep, table, out)
+        if has_margin(sweep):
+            rows = margins[sweep.slug] = recovered(sweep)
+            paths[f"margin_{sweep.slug}"] = save_png(
+                margin_figure(sweep, rows), out / f"margin_{sweep.slug}.png"
+            )
+            paths[f"margin_csv_{sweep.slug}"] = write_csv(
+                out / f"margin_{sweep.slug}.csv", MARGIN_CSV, margin_csv_rows(rows)
+            )
     tuning_paths, tuning_parts = tuning_sections(tunings, out)
     paths |= tuning_paths
     decisions = decision_times(sweeps)
     if sweeps:
         paths["decision_time"] = save_png(decision_figure(decisions), out / "decision_time.png")
-    text = _markdown(Path(db_path), sweeps, paper, decisions, paths, tuning_parts)
+    text = _markdown(Path(db_path), sweeps, paper, decisions, paths, tuning_parts, margins)
     paths["report"] = out / "report.md"
     write_atomic(paths["report"], lambda fh: fh.write(text.encode()))
     return paths
@@ -103,6 +122,7 @@ def _markdown(
     decisions: dict[str, np.ndarray],
     paths: dict[str, Path],
     tuning_parts: list[str],
+    margins: dict[str, list],
 ) -> str:
     total = sum(len(s.rows) for s in sweeps)
     unstable = sum(int(np.sum(~s.ok)) for s in sweeps)
@@ -123,6 +143,9 @@ def _markdown(
             parts += sweep_section(sweep, paper["figures"].get(sweep.spec["paper_figure"]))
         if sweep.spec["paper_figure"] == "bounding":
             parts += bounding_section(sweep, paper["tables"]["bounding"])
+        if sweep.slug in margins:
+            figure = paths[f"margin_{sweep.slug}"].name
+            parts += margin_section(sweep, margins[sweep.slug], figure)
     parts += tuning_parts
     if sweeps:
         parts += decision_section(decisions, paths["decision_time"].name)
