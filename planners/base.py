@@ -35,6 +35,22 @@ class LinearL1Model:
     input_weights: np.ndarray
     u_max: np.ndarray
 
+    def validate(self) -> None:
+        """Raise ValueError for inconsistent shapes or a negative weight or bound (the
+        solvers' check of a model, made before anything is solved)."""
+        n, m = self.b.shape
+        expected = {"a": (n, n), "x0": (n,), "state_weights": (n,), "input_weights": (m,)}
+        expected["u_max"] = (m,)
+        for name, shape in expected.items():
+            if getattr(self, name).shape != shape:
+                raise ValueError(
+                    f"model.{name} has shape {getattr(self, name).shape}, expected {shape} "
+                    f"for b of shape {(n, m)}"
+                )
+        for name in ("state_weights", "input_weights", "u_max"):
+            if np.any(getattr(self, name) < 0):
+                raise ValueError(f"model.{name} must be non-negative")
+
 
 class LinearisableProblem(Protocol):
     """A problem MPC can plan on: a linear model with an L1 cost at a hyperstate estimate."""

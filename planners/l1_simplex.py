@@ -75,7 +75,7 @@ import numpy as np
 from numba import njit
 
 from planners.base import LinearL1Model
-from planners.mpc import MPCSettings, MPCSolution, _check_model, zero_input_solution
+from planners.mpc import MPCSettings, MPCSolution, zero_input_solution
 
 # Kernel status codes, and what MPCSolution.status says for them.
 OPTIMAL = 0
@@ -114,7 +114,8 @@ def model_check(
     u_max: np.ndarray,
 ) -> int:
     """0 for a model the kernel can take, 1 for one with a negative weight or bound (which
-    ``_check_model`` rejects), 2 for one with a non-finite entry (bar infinite bounds)."""
+    ``LinearL1Model.validate`` rejects), 2 for one with a non-finite entry (bar infinite
+    bounds)."""
     for w in (state_weights, input_weights, u_max):
         for v in w:
             if v < 0.0:
@@ -799,15 +800,14 @@ class SimplexL1MPC:
             or model.input_weights.shape != (m,)
             or model.u_max.shape != (m,)
         ):
-            _check_model(model)  # raises with the shapes in the message
+            model.validate()  # raises with the shapes in the message
         arrays = [
             np.ascontiguousarray(v, dtype=np.float64)
             for v in (a, b, model.x0, model.state_weights, model.input_weights, model.u_max)
         ]
         check = model_check(*arrays)
         if check == 1:
-            _check_model(model)  # raises ValueError naming the negative entry
-            raise ValueError("model weights and input bounds must be non-negative")
+            model.validate()  # raises ValueError naming the negative entry
         if check == 2:
             return self._fallback(model, "non-finite model", 0, start)
         work = self._work

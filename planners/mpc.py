@@ -218,22 +218,6 @@ def _shifted(v: np.ndarray, stage_size: int) -> np.ndarray:
     return np.concatenate((v[stage_size:], v[-stage_size:]))
 
 
-def _check_model(model: LinearL1Model) -> None:
-    """Raise ValueError for a model of inconsistent shapes or with negative weights or bounds."""
-    n, m = model.b.shape
-    expected = {"a": (n, n), "x0": (n,), "state_weights": (n,), "input_weights": (m,)}
-    expected["u_max"] = (m,)
-    for name, shape in expected.items():
-        if getattr(model, name).shape != shape:
-            raise ValueError(
-                f"model.{name} has shape {getattr(model, name).shape}, expected {shape} "
-                f"for b of shape {(n, m)}"
-            )
-    for name in ("state_weights", "input_weights", "u_max"):
-        if np.any(getattr(model, name) < 0):
-            raise ValueError(f"model.{name} must be non-negative")
-
-
 def _finite(model: LinearL1Model) -> bool:
     """Whether the model can be handed to OSQP: all finite, bar infinite input bounds."""
     arrays = (model.a, model.b, model.x0, model.state_weights, model.input_weights)
@@ -302,7 +286,7 @@ class L1MPC:
     def lp_matrices(self, model: LinearL1Model) -> LinearProgram:
         """The LP that :meth:`solve` hands OSQP for ``model``, in the original (unscaled)
         variables ``[u+_k, u-_k, p_{k+1}, q_{k+1}]`` stage by stage and ``linprog`` form."""
-        _check_model(model)
+        model.validate()
         n, m = model.b.shape
         layout = _Layout(n, m, self.settings.horizon, np.hstack((model.a, model.b)) != 0)
         ones = np.ones(layout.num_vars)
@@ -319,7 +303,7 @@ class L1MPC:
     def solve(self, model: LinearL1Model) -> MPCSolution:
         """Plan on ``model``: update the OSQP problem in place, warm-start it and solve."""
         start = time.perf_counter()
-        _check_model(model)
+        model.validate()
         if not _finite(model):
             return self._fallback(model, "non-finite model", 0, start)
         solver, layout = self._prepare(model)
