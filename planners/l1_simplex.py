@@ -1,65 +1,13 @@
 """Exact L1 MPC: the LP of :mod:`planners.mpc` solved by a compiled bounded-variable simplex.
 
-The LP is the one :class:`planners.mpc.L1MPC` hands OSQP::
-
-    minimise    sum_{k=1..H} w_x.|x_k| + sum_{k=0..H-1} w_u.|u_k|
-    subject to  x_{k+1} = A x_k + B u_k,  x_0 given,  |u_k| <= u_max,
-
-but condensed: the states are eliminated, ``x = G u + h`` with ``h_k = A^k x_0`` and ``G``
-the block lower-triangular matrix of the powers ``A^i B``. Left are the ``N = H m`` inputs,
-each in ``[-u_max, u_max]`` (``u_max`` may be infinite), and one equality row per predicted
-state entry (``M = H n`` rows), ``x_i - (G u)_i = h_i``, with the states as free variables.
-Every input and state entry is split into non-negative parts (``u = u+ - u-``,
-``x = p - q``) costed ``w (u+ + u-)`` and ``w (p + q)``; as the weights are non-negative
-this is the L1 cost at every optimum. OSQP takes about 5 ms for the push (n = 6, m = 3,
-H = 12) and is accurate to its tolerance; this solver takes tens of microseconds and returns
-a vertex, for planners that solve the LP hundreds of times per decision.
-
-The two parts of a split have opposite columns, so no basis holds both, and the simplex
-keeps each pair as one signed variable ``v = u+ - u-`` with the cost ``w |v|``: a basic pair
-carries its side (which part is basic, ``+-1``), a non-basic pair sits at ``0`` or, for an
-input, at ``+-u_max`` (one part at its upper bound). With the columns of the positive
-parts, the tableau is the compact (Tucker) one, ``B^-1 A_N`` over the ``N`` non-basic pairs
-only, ``M x N`` (72 x 36 for the push), and a pivot exchanges a row and a column label.
-Rows and columns are scaled by powers of two (see ``_setup``): on an explosive model
-(``|1 - dt mu / m| > 1``) the late rows of ``G`` are orders of magnitude larger than the
-early ones, and the tolerances are relative.
-
-Why no phase 1: at ``u = 0`` (every input pair non-basic at zero) the states are ``h``;
-with every state pair basic on the side of the sign of ``h_i`` the basis is the identity in
-these columns (``diag(+-1)`` in the split ones), feasible, and the tableau is ``-G``.
-
-Pricing is Dantzig's rule over both parts of each non-basic pair (a part at ``u_max`` may
-also decrease), with devex reference weights (Forrest and Goldfarb): a column scores its
-squared reduced cost over its weight, which starts at one and is updated from the pivot row
-at each pivot (``w_c = max(w_c, (a_rc / a_rq)^2 w_q)``), an approximation of steepest edge
-that cuts the pivots by about a tenth. The ratio test is the long-step test of L1 fitting
-(Barrodale and Roberts): when a basic part reaches zero the pair may go on through its kink
-into its other part (the side flips and the multipliers change by a row of the tableau,
-``O(N)`` work, no pivot) as long as the objective still decreases; the step ends at the
-kink where the slope turns non-negative (among kinks tied with it, at the largest tableau
-entry: a stable pivot), at the bound of a basic input, or at the entering part's own bound
-(a bound flip, no pivot). Entries below ``1e-9`` of the column's largest are never pivoted
-on; values that drift a little past zero count as zero. A candidate whose step no bound
-ends has a reduced cost of roundoff (the objective is bounded below) and is priced out
-until the next move.
-
-Anti-cycling: degenerate steps (length zero) are common, as L1 optima hold many states at
-exactly zero. After 30 of them in a row pricing switches to Bland's rule (the improving
-pair of lowest index) with the textbook ratio test (stop at the first event, ties to the
-lowest index, pivots below ``1e-6`` of the column's largest refused) until a step makes
-progress; an iteration cap ends a solve that still does not finish.
-
-Exactness check: the plan is read off the final basis, refined once (the states of the
-non-basic state pairs are zero at the vertex; what roundoff leaves of them is removed
-through the tableau), clipped to the input box and rolled out through ``A`` and ``B``, so
-``states`` and ``objective`` are that plan's, as :func:`planners.mpc.rollout` computes them.
-Its cost is compared with the dual bound of the final simplex multipliers (clipped into
-the dual box, ``G^T pi`` recomputed from the powers ``A^i B``): a solve counts as optimal
-only when the duality gap is within ``1e-9`` of the objective (plus an allowance for
-roundoff and the reduced-cost tolerances), so a numerically unlucky solve is a reported
-failure, never a silently suboptimal plan. Failures are answered as
-:class:`~planners.mpc.L1MPC` answers them, with the zero input.
+The LP is condensed (the predicted states eliminated, ``x = G u + h``) and solved on a
+dense tableau of signed pairs from the zero input, with long-step ratio tests, devex
+pricing and Bland's rule against cycling. Every answer carries a duality-gap certificate
+computed from costates, the multipliers of the dynamics, which stay of the size of the
+objective where the condensed LP's own multipliers lose their digits (explosive models
+over long horizons); a solve the certificate does not pass is re-priced from those
+costates and resumed, and reported as a failure if it still does not pass.
+docs/simplex.md describes the algorithm, its tolerances and the certificate.
 
 :func:`solve_kernel` is itself compiled and can be called from other compiled code, with
 work arrays of the shapes :func:`work_sizes` gives (and :func:`model_check` first).
@@ -80,28 +28,31 @@ from planners.mpc import MPCSettings, MPCSolution, zero_input_solution
 # Kernel status codes, and what MPCSolution.status says for them.
 OPTIMAL = 0
 ITERATION_LIMIT = 1
-UNBOUNDED = 2
-NOT_CERTIFIED = 3
+NOT_CERTIFIED = 2
 STATUS_TEXT = {
     OPTIMAL: "optimal",
     ITERATION_LIMIT: "iteration limit reached",
-    UNBOUNDED: "unbounded ray (numerical failure)",
     NOT_CERTIFIED: "duality gap too large (numerical failure)",
 }
 
-# Tolerances of the kernel.
+# Tolerances of the kernel (docs/simplex.md says why each is what it is).
 _PIVOT_REL = 1e-9  # tableau entries below this times the column's largest are not pivots
 _PIVOT_BLAND = 1e-6  # ... under Bland's rule, which cannot choose the largest
 _PIVOT_ABS = 1e-13  # ... nor below this
 _DUAL_REL = 1e-11  # reduced costs within this times the size of their terms count as zero
-_ROUND_REL = 1e-12  # roundoff allowance, relative to the size of the terms of a sum
 _TIE_REL = 1e-12  # kinks this close (relative step length) are tied
-_GAP_REL = 1e-9  # the duality gap certifying optimality, relative to max(1, objective)
 _DEGENERATE_RUN = 30  # degenerate steps in a row before switching to Bland's rule
+# The certificate: the plan's cost minus a lower bound on the optimum (its roundoff
+# already taken off) within this times max(1, cost).
+_GAP_REL = 1e-9
+_PRIMAL_SWEEPS = 3  # iterative refinement of the plan: at most this many passes of each kind
+_DUAL_SWEEPS = 3  # ... of the costates, in double-double arithmetic
+_REFRESHES = 3  # restarts pricing from the costates before a solve counts as not certified
 
 # Slots of the kernel's info vector.
-_INFO_OBJECTIVE, _INFO_PIVOTS, _INFO_FLIPS, _INFO_CROSSINGS, _INFO_DUAL, _INFO_BLAND = range(6)
-_INFO_SIZE = 6
+(_INFO_OBJECTIVE, _INFO_PIVOTS, _INFO_FLIPS, _INFO_CROSSINGS, _INFO_DUAL, _INFO_BLAND,
+ _INFO_REFRESHES) = range(7)  # fmt: skip
+_INFO_SIZE = 7
 
 
 @njit(cache=True)
@@ -286,8 +237,7 @@ def _pivot(lr, ec, new_side, tab, prow, rho, pairs, rows, cols, row_pair, col_pa
 @njit(cache=True)
 def _rollout(a, b, x0, wx, wu, umax, plan, cscale, inputs, states):
     """Unscale the plan (``u = C u~``) clipped to the box into ``inputs``, roll it out into
-    ``states`` as :func:`planners.mpc.rollout` does, and return its L1 cost and the
-    weighted size of the rollout's terms (for its roundoff)."""
+    ``states`` as :func:`planners.mpc.rollout` does, and return its L1 cost."""
     horizon, m = inputs.shape
     n = states.shape[1]
     total = 0.0
@@ -297,111 +247,48 @@ def _rollout(a, b, x0, wx, wu, umax, plan, cscale, inputs, states):
             u = min(max(cscale[k * m + q] * plan[k * m + q], -ub), ub)
             inputs[k, q] = u
             total += wu[q] * abs(u)
-    size = 0.0
     for k in range(horizon):
         for i in range(n):
             acc = 0.0
-            row_size = 0.0
             for j in range(n):
-                term = a[i, j] * (x0[j] if k == 0 else states[k - 1, j])
-                acc += term
-                row_size += abs(term)
+                acc += a[i, j] * (x0[j] if k == 0 else states[k - 1, j])
             for q in range(m):
-                term = b[i, q] * inputs[k, q]
-                acc += term
-                row_size += abs(term)
+                acc += b[i, q] * inputs[k, q]
             states[k, i] = acc
             total += wx[i] * abs(acc)
-            size += wx[i] * row_size
-    return total, size
+    return total
 
 
 @njit(cache=True)
-def solve_kernel(
-    a: np.ndarray,
-    b: np.ndarray,
-    x0: np.ndarray,
-    wx: np.ndarray,
-    wu: np.ndarray,
-    umax: np.ndarray,
-    tab: np.ndarray,
-    fwork: np.ndarray,
-    iwork: np.ndarray,
-    powers: np.ndarray,
-    max_iter: int,
-    inputs: np.ndarray,
-    states: np.ndarray,
-    info: np.ndarray,
-) -> int:
-    """Solve the condensed L1 MPC LP of ``(A, B, x0)`` over ``H = inputs.shape[0]`` steps.
-
-    ``tab`` (``M x N``), ``fwork``, ``iwork`` and ``powers`` (``H x n x m``) are work arrays
-    (see :func:`work_sizes`). Writes the clipped plan into ``inputs`` (H x m), its rollout
-    into ``states`` (H x n) and ``[objective, pivots, bound flips, kink crossings, dual
-    bound, Bland steps]`` into ``info``; returns a status code (``OPTIMAL`` when the duality gap
-    certifies the plan).
-    """
-    horizon = inputs.shape[0]
-    n, m = b.shape
-    nu = horizon * m
-    nr = horizon * n
-    npairs = nu + nr
-    # Float work: per row, per column and per pair.
-    val = fwork[:nr]  # signed value of each row's basic pair
-    side = fwork[nr : 2 * nr]  # +1 / -1: which part of the row's pair is basic
-    h = fwork[2 * nr : 3 * nr]
-    cross_t = fwork[3 * nr : 4 * nr]
-    cross_g = fwork[4 * nr : 5 * nr]
-    pi = fwork[5 * nr : 6 * nr]
-    rho = fwork[6 * nr : 6 * nr + nu]  # pi^T (column of the positive part) per column
-    prow = fwork[6 * nr + nu : 6 * nr + 2 * nu]
-    rscale = fwork[6 * nr + 2 * nu : 7 * nr + 2 * nu]
-    cscale = fwork[7 * nr + 2 * nu : 7 * nr + 3 * nu]
-    col = fwork[7 * nr + 3 * nu : 8 * nr + 3 * nu]  # the entering column
-    base = 8 * nr + 3 * nu
-    pairs = fwork[base : base + 3 * npairs].reshape(3, npairs)
-    cost, upper, tol = pairs[0], pairs[1], pairs[2]
-    rows = fwork[base + 3 * npairs : base + 3 * npairs + 2 * nr].reshape(2, nr)
-    rcost, rupper = rows[0], rows[1]  # cost and bound of each row's pair
-    cols = fwork[base + 3 * npairs + 2 * nr : base + 3 * npairs + 2 * nr + 3 * nu].reshape(3, nu)
-    ccost, ctol = cols[0], cols[2]  # cost and tolerance of each column's pair
-    end = base + 3 * npairs + 2 * nr + 3 * nu
-    weight = fwork[end : end + nu]  # devex reference weight of each column
-    weight[:] = 1.0
-    flipped = fwork[end + nu : end + (n + 1) * nu].reshape(n, nu)  # see _setup
-    row_pair = iwork[:nr]
-    cross_r = iwork[nr : 2 * nr]
-    crossed = iwork[2 * nr : 3 * nr]
-    col_pair = iwork[3 * nr : 3 * nr + nu]
-    nbv = iwork[3 * nr + nu : 3 * nr + 2 * nu]  # -1, 0, +1: a column's pair at -u_max, 0, u_max
-
-    _setup(a, b, x0, wx, wu, umax, tab, val, side, rho, tol, h, rscale, cscale, powers,
-           cost, upper, row_pair, col_pair, nbv, flipped)  # fmt: skip
-
-    # Reduced-cost tolerances, relative to the size of the terms of c_j - pi^T a_j; a
-    # column's is infinite while its pair is fixed (u_max = 0) or priced out.
+def _iterate(tab, val, side, rho, prow, col, cross_t, cross_g, cross_r, crossed, pairs, rows,
+             cols, weight, row_pair, col_pair, nbv, max_iter, info, costates,
+             prices):  # fmt: skip
+    """Simplex iterations from the current basis until no pair prices as improving
+    (``OPTIMAL``: the caller then certifies the basis) or the iteration cap
+    (``ITERATION_LIMIT``). The counters in ``info`` go on from their values, so a solve can
+    be resumed. With ``costates``, every iteration prices from the costates (``prices``,
+    see :func:`_price_from_costates`), updated for the current basis, instead of from the
+    multipliers ``rho`` that the pivots update."""
+    nr, nu = tab.shape
+    upper, tol = pairs[1], pairs[2]
+    rcost, rupper = rows[0], rows[1]
+    ccost, ctol = cols[0], cols[2]
+    # A column's reduced-cost tolerance is infinite while its pair is fixed (u_max = 0) or
+    # priced out (below); every call starts with none priced out.
     for c in range(nu):
-        tol[c] = _DUAL_REL * (cost[c] + tol[c])
-        ccost[c] = cost[c]
-        cols[1, c] = upper[c]
-        ctol[c] = tol[c] if upper[c] != 0.0 else np.inf
-    start_cost = 0.0
-    for r in range(nr):
-        tol[nu + r] = _DUAL_REL * cost[nu + r]
-        rcost[r] = cost[nu + r]
-        rupper[r] = np.inf
-        start_cost += cost[nu + r] * abs(val[r])
-
-    pivots = 0
-    flips = 0
-    crossings = 0
+        j = col_pair[c]
+        ctol[c] = tol[j] if upper[j] != 0.0 else np.inf
+    pivots = int(info[_INFO_PIVOTS])
+    flips = int(info[_INFO_FLIPS])
+    crossings = int(info[_INFO_CROSSINGS])
+    bland_steps = int(info[_INFO_BLAND])
     degenerate = 0
-    bland_steps = 0
     rejected = 0
     bland = False
     status = OPTIMAL
-    # The objective is non-negative: the zero input is optimal when it costs nothing.
-    while start_cost > 0.0:
+    while True:
+        if costates:
+            _price_from_costates(tab, side, row_pair, col_pair, rho, ctol, prices)
         # Pricing: the non-basic part whose reduced cost improves most (Dantzig), or the
         # improving pair of lowest index (Bland). delta: the change of the pair's value.
         # At zero either part may increase (the one whose reduced cost is negative, so the
@@ -444,16 +331,20 @@ def solve_kernel(
         t_hard = upper[e]  # the entering part's own range: 0 -> u_max or u_max -> 0
         hard_row = -1
         ncross = 0
+        # Every kink counts, as a row goes past it however small its entry: under the row
+        # scaling the late rows of an explosive model have small entries and small values
+        # that stand for large states. Only an entry above ptol can end the step (a pivot).
+        kink_tol = ptol if bland else 0.0
         for r in range(nr):
             g = side[r] * col[r]
-            if g > ptol:  # the basic part decreases: a kink at zero
+            if g > kink_tol:  # the basic part decreases: a kink at zero
                 part = max(side[r] * val[r], 0.0)
                 cross_t[ncross] = part / g
                 cross_g[ncross] = g
                 cross_r[ncross] = r
                 ncross += 1
                 ub = rupper[r]
-                if ub < np.inf and not bland:  # through the kink, then the other bound
+                if ub < np.inf and not bland and g > ptol:  # through it, then the other bound
                     th = (part + ub) / g
                     if th < t_hard:
                         t_hard, hard_row = th, r
@@ -483,6 +374,10 @@ def solve_kernel(
             # Long step: pass the kinks in order while the slope stays negative.
             slope = -best
             remaining = ncross
+            stable_at = -1  # where in crossed the last passed kink that can end a step is
+            stable_t = 0.0
+            largest_at = -1  # ... and the passed kink of the largest entry
+            largest_t = largest_g = 0.0
             while remaining > 0:
                 qmin = 0
                 tmin = cross_t[0]
@@ -496,12 +391,29 @@ def solve_kernel(
                     # The slope turns here. Among the kinks tied with this one, stop at the
                     # largest entry that can end the step (a stable pivot); pass the others
                     # while the slope stays negative.
-                    qstop, ncrossed = _tied_stop(qmin, tmin, slope, remaining, cross_t,
-                                                 cross_g, cross_r, rcost, crossed,
-                                                 ncrossed)  # fmt: skip
-                    step, stop_row, at_kink = cross_t[qstop], cross_r[qstop], True
+                    qstop, tied = _tied_stop(qmin, tmin, slope, remaining, cross_t, cross_g,
+                                             cross_r, rcost, crossed, ncrossed)  # fmt: skip
+                    # Too small an entry to pivot on: stop instead at the last passed kink
+                    # that is not, or failing one, at the largest entry up to here.
+                    if cross_g[qstop] > ptol or (
+                        stable_at < 0 and cross_g[qstop] >= max(largest_g, _PIVOT_ABS)
+                    ):
+                        ncrossed = tied
+                        step, stop_row, at_kink = cross_t[qstop], cross_r[qstop], True
+                    elif stable_at >= 0:
+                        ncrossed = stable_at
+                        step, stop_row, at_kink = stable_t, crossed[stable_at], True
+                    elif largest_g >= _PIVOT_ABS:
+                        ncrossed = largest_at
+                        step, stop_row, at_kink = largest_t, crossed[largest_at], True
+                    else:
+                        step = np.inf  # nothing to pivot on before the slope turns
                     break
                 slope += inc
+                if cross_g[qmin] > ptol:
+                    stable_at, stable_t = ncrossed, tmin
+                if cross_g[qmin] > largest_g:
+                    largest_at, largest_t, largest_g = ncrossed, tmin, cross_g[qmin]
                 crossed[ncrossed] = cross_r[qmin]
                 ncrossed += 1
                 remaining -= 1  # the last candidate takes the passed one's slot
@@ -568,66 +480,7 @@ def solve_kernel(
     info[_INFO_FLIPS] = flips
     info[_INFO_CROSSINGS] = crossings
     info[_INFO_BLAND] = bland_steps
-    if status != OPTIMAL:
-        return status
-
-    # The plan (in the scaled variables) and the multipliers pi of the state rows: a basic
-    # state pair's is its signed cost, a non-basic one's is rho of its column.
-    plan = prow
-    for r in range(nr):
-        j = row_pair[r]
-        if j < nu:
-            plan[j] = val[r]
-        else:
-            pi[j - nu] = side[r] * cost[j]
-    for c in range(nu):
-        j = col_pair[c]
-        if j < nu:
-            plan[j] = nbv[c] * upper[j] if nbv[c] != 0 else 0.0
-        else:
-            pi[j - nu] = rho[c]
-    for r in range(nr):
-        pi[r] *= rscale[r]  # unscaled: pi = R pi~
-    total, rollout_size = _rollout(a, b, x0, wx, wu, umax, plan, cscale, inputs, states)
-    # One step of iterative refinement: the states of the non-basic state pairs are zero
-    # at the vertex, and what the rollout makes of them is roundoff in the basic inputs.
-    # Setting them back to zero moves those inputs by their tableau columns.
-    saved = cross_t
-    saved[:nu] = plan
-    flat_states = states.reshape(nr)
-    moved = False
-    for c in range(nu):
-        j = col_pair[c]
-        if j >= nu:
-            eps = rscale[j - nu] * flat_states[j - nu]
-            if eps != 0.0:
-                moved = True
-                for r in range(nr):
-                    if row_pair[r] < nu:
-                        plan[row_pair[r]] += tab[r, c] * eps
-    if moved:
-        refined, refined_size = _rollout(a, b, x0, wx, wu, umax, plan, cscale, inputs, states)
-        if refined <= total:
-            total, rollout_size = refined, refined_size
-        else:
-            plan[:] = saved[:nu]
-            total, rollout_size = _rollout(a, b, x0, wx, wu, umax, plan, cscale, inputs, states)
-    info[_INFO_OBJECTIVE] = total
-    if start_cost == 0.0:  # the zero input, optimal as it costs nothing
-        info[_INFO_DUAL] = 0.0
-        return OPTIMAL
-    dual, allowance = _dual_bound(h, pi, powers, wx, tol, cscale, wu, umax, cross_g)
-    allowance += _ROUND_REL * rollout_size
-    if not total - dual <= _GAP_REL * max(1.0, abs(total)) + allowance:
-        # Roundoff in the multipliers can cost the bound more than the plan (on explosive
-        # models, h is large): one step of iterative refinement, and a second look.
-        _refine_duals(pi, powers, tab, row_pair, col_pair, side, rscale, cscale, wu, cross_g)
-        dual, allowance = _dual_bound(h, pi, powers, wx, tol, cscale, wu, umax, cross_g)
-        allowance += _ROUND_REL * rollout_size
-    info[_INFO_DUAL] = dual
-    if not total - dual <= _GAP_REL * max(1.0, abs(total)) + allowance:
-        return NOT_CERTIFIED
-    return OPTIMAL
+    return status
 
 
 @njit(cache=True)
@@ -664,79 +517,531 @@ def _tied_stop(qmin, tmin, slope, remaining, cross_t, cross_g, cross_r, rcost, c
 
 
 @njit(cache=True)
-def _refine_duals(pi, powers, tab, row_pair, col_pair, side, rscale, cscale, wu, res):
-    """One step of iterative refinement of the multipliers ``pi`` (unscaled) of the final
-    basis: the residuals of ``B^T pi~ = c_B`` on the basic inputs (recomputed from the
-    powers), mapped back through ``B^-T``, whose rows for the non-basic state pairs are
-    their tableau columns (a basic state pair's multiplier is exact)."""
-    horizon, n, m = powers.shape
-    nu = horizon * m
-    nr = horizon * n
-    for rr in range(nr):
-        pair = row_pair[rr]
-        res[rr] = 0.0
-        if pair < nu:
-            j, q = divmod(pair, m)
-            g = 0.0
-            for k in range(j, horizon):
-                for i in range(n):
-                    g += powers[k - j, i, q] * pi[k * n + i]
-            res[rr] = cscale[pair] * (side[rr] * wu[q] + g)
+def _read_plan(val, row_pair, col_pair, nbv, upper, plan):
+    """The basis's plan in the scaled inputs: a basic input's value, a non-basic one's
+    bound or zero."""
+    nu = plan.size
+    for r in range(val.size):
+        if row_pair[r] < nu:
+            plan[row_pair[r]] = val[r]
     for c in range(nu):
-        pair = col_pair[c]
-        if pair >= nu:
-            d = 0.0
-            for rr in range(nr):
-                if row_pair[rr] < nu:
-                    d += tab[rr, c] * res[rr]
-            pi[pair - nu] += rscale[pair - nu] * d
+        j = col_pair[c]
+        if j < nu:
+            plan[j] = nbv[c] * upper[j] if nbv[c] != 0 else 0.0
 
 
 @njit(cache=True)
-def _dual_bound(h, pi, powers, wx, tol, cscale, wu, umax, clipped):
-    """The dual bound of the multipliers ``pi`` clipped into ``|pi| <= w_x`` (into
-    ``clipped``),
-    ``h.pi + sum_j u_max_j min(0, w_u,j - |(G^T pi)_j|)``, and the allowance for its
-    roundoff and for the reduced-cost tolerances ``tol`` the simplex stopped at (scaled by
-    ``cscale``, so ``tol / cscale`` in these units). An excess
-    ``|(G^T pi)_j| > w_u,j`` within the tolerance of input ``j`` counts as zero where
-    ``u_max_j`` is infinite (else the bound is minus infinity)."""
-    horizon, n, m = powers.shape
-    dual = 0.0
-    size = 0.0
-    allowance = 0.0
+def _refine_plan(a, b, x0, wx, wu, umax, tab, row_pair, col_pair, rscale, cscale, plan, best,
+                 inputs, states):  # fmt: skip
+    """Iterative refinement of the plan; returns its cost, its clipped inputs and rollout in
+    ``inputs`` and ``states``. The states of the non-basic state pairs are zero at the
+    vertex; what the rollout makes of them is roundoff in the basic inputs, and setting them
+    back to zero moves those inputs by their tableau columns. Corrections go on while they
+    lower the cost (at most ``_PRIMAL_SWEEPS``)."""
+    nr, nu = tab.shape
+    flat = states.reshape(nr)
+    total = _rollout(a, b, x0, wx, wu, umax, plan, cscale, inputs, states)
+    best[:] = plan
+    current = True  # inputs and states hold the best plan's rollout
+    for _ in range(_PRIMAL_SWEEPS):
+        moved = False
+        for c in range(nu):
+            j = col_pair[c]
+            if j >= nu:
+                eps = rscale[j - nu] * flat[j - nu]
+                if eps != 0.0:
+                    moved = True
+                    for r in range(nr):
+                        if row_pair[r] < nu:
+                            plan[row_pair[r]] += tab[r, c] * eps
+        if not moved:
+            break
+        refined = _rollout(a, b, x0, wx, wu, umax, plan, cscale, inputs, states)
+        if refined >= total:
+            current = False
+            break
+        total = refined
+        best[:] = plan
+    plan[:] = best
+    if not current:
+        total = _rollout(a, b, x0, wx, wu, umax, plan, cscale, inputs, states)
+    return total
+
+
+@njit(cache=True)
+def _refine_forward(a, b, x0, wx, wu, umax, tab, row_pair, col_pair, rscale, cscale, plan,
+                    best, inputs, states, total):  # fmt: skip
+    """Refinement of the plan of cost ``total`` (its rollout in ``inputs`` and ``states``)
+    one step at a time: the non-basic states of step ``k`` are set back to zero, and the
+    plan rolled out again, before those of step ``k + 1`` are looked at. A correction of
+    the whole rollout at once corrects roundoff that has grown over the later steps (on an
+    explosive model by orders of magnitude) and leaves new roundoff to grow the same way;
+    step by step, each step's is removed before it can grow. Keeps the better plan and
+    returns its cost."""
+    nr, nu = tab.shape
+    n = states.shape[1]
+    horizon = inputs.shape[0]
+    flat = states.reshape(nr)
+    best[:] = plan
+    cost = total
+    for k in range(horizon):
+        moved = False
+        for c in range(nu):
+            j = col_pair[c]
+            if j >= nu and (j - nu) // n == k:
+                eps = rscale[j - nu] * flat[j - nu]
+                if eps != 0.0:
+                    moved = True
+                    for r in range(nr):
+                        if row_pair[r] < nu:
+                            plan[row_pair[r]] += tab[r, c] * eps
+        if moved:
+            cost = _rollout(a, b, x0, wx, wu, umax, plan, cscale, inputs, states)
+    if cost < total:
+        return cost
+    plan[:] = best
+    return _rollout(a, b, x0, wx, wu, umax, plan, cscale, inputs, states)
+
+
+@njit(cache=True)
+def _backward(a, v):
+    """``v`` (the ``H n`` multipliers of the state rows) into costates, in place:
+    ``lam_k = v_k + A^T lam_{k+1}`` from ``lam_{H-1} = v_{H-1}`` back."""
+    n = a.shape[0]
+    horizon = v.size // n
+    for k in range(horizon - 2, -1, -1):
+        for i in range(n):
+            acc = v[k * n + i]
+            for j in range(n):
+                acc += a[j, i] * v[(k + 1) * n + j]
+            v[k * n + i] = acc
+
+
+@njit(cache=True)
+def _basis_costates(a, wx, side, rho, row_pair, col_pair, rscale, lam):
+    """The costates of the basis's multipliers as the tableau holds them: a basic state
+    pair's is its signed weight, a non-basic one's ``R rho`` of its column."""
+    n = a.shape[0]
+    nu = rho.size
+    for r in range(side.size):
+        j = row_pair[r]
+        if j >= nu:
+            lam[j - nu] = side[r] * wx[(j - nu) % n]
+    for c in range(nu):
+        j = col_pair[c]
+        if j >= nu:
+            lam[j - nu] = rscale[j - nu] * rho[c]
+    _backward(a, lam)
+
+
+@njit(cache=True)
+def _two_sum(x, y):
+    """``x + y`` as an unevaluated sum ``s + e`` of two doubles (Knuth)."""
+    s = x + y
+    t = s - x
+    return s, (x - (s - t)) + (y - t)
+
+
+@njit(cache=True)
+def _two_prod(x, y):
+    """``x y`` as an unevaluated sum ``p + e`` of two doubles (Dekker, without FMA)."""
+    p = x * y
+    c = 134217729.0 * x  # 2^27 + 1 splits a double into two halves of 26 bits
+    xh = c - (c - x)
+    c = 134217729.0 * y
+    yh = c - (c - y)
+    xl, yl = x - xh, y - yh
+    return p, ((xh * yh - p) + xh * yl + xl * yh) + xl * yl
+
+
+@njit(cache=True)
+def _dd_add_prod(hi, lo, xh, xl, y):
+    """``(hi, lo) + (xh, xl) y`` in double-double arithmetic."""
+    p, e = _two_prod(xh, y)
+    e += xl * y
+    s, t = _two_sum(hi, p)
+    t += lo + e
+    s2 = s + t
+    return s2, t - (s2 - s)
+
+
+@njit(cache=True)
+def _costate_residuals(a, b, wx, wu, lam, lam_lo, precise, row_pair, side, rscale, cscale, p,
+                       g, res):  # fmt: skip
+    """From the costates ``lam`` (plus ``lam_lo`` where ``precise``): the multipliers of the
+    state rows ``p_k = lam_k - A^T lam_{k+1}``, the input prices ``g_k = B^T lam_k`` (the
+    condensed LP's ``G^T p``, here of the size of the objective), and the residuals of the
+    basis's dual equations in the tableau's scaled units: a basic state pair's multiplier
+    is its signed weight, a basic input's price cancels its signed weight. ``precise``
+    computes in double-double arithmetic (``p`` and ``g`` rounded to doubles after)."""
+    n, m = b.shape
+    horizon = lam.size // n
+    nu = g.size
     for k in range(horizon):
         for i in range(n):
-            r = k * n + i
-            p = min(max(pi[r], -wx[i]), wx[i])
-            clipped[r] = p
-            dual += h[r] * p
-            size += abs(h[r] * p)
-    for j in range(horizon):
+            s = k * n + i
+            hi, lo = lam[s], lam_lo[s] if precise else 0.0
+            if k + 1 < horizon:
+                for j in range(n):
+                    t = (k + 1) * n + j
+                    if precise:
+                        hi, lo = _dd_add_prod(hi, lo, lam[t], lam_lo[t], -a[j, i])
+                    else:
+                        hi -= a[j, i] * lam[t]
+            p[s] = hi + lo
         for q in range(m):
-            g = 0.0
+            hi, lo = 0.0, 0.0
+            for i in range(n):
+                s = k * n + i
+                if precise:
+                    hi, lo = _dd_add_prod(hi, lo, lam[s], lam_lo[s], b[i, q])
+                else:
+                    hi += b[i, q] * lam[s]
+            g[k * m + q] = hi + lo
+    for r in range(side.size):
+        j = row_pair[r]
+        if j >= nu:
+            s = j - nu
+            res[r] = (side[r] * wx[s % n] - p[s]) / rscale[s]
+        else:
+            res[r] = cscale[j] * (side[r] * wu[j % m] + g[j])
+
+
+@njit(cache=True)
+def _correct_costates(a, tab, row_pair, col_pair, rscale, res, dv, lam, lam_lo, precise):
+    """One step of iterative refinement of the costates: the residuals mapped through
+    ``B^-T`` (a non-basic state pair's row of it is its tableau column, a basic one's a unit
+    row) into multipliers, and those into costates, added in double-double where
+    ``precise``."""
+    nr, nu = tab.shape
+    for c in range(nu):
+        j = col_pair[c]
+        if j >= nu:
+            d = 0.0
+            for r in range(nr):
+                d += tab[r, c] * res[r]
+            dv[j - nu] = rscale[j - nu] * d
+    for r in range(nr):
+        j = row_pair[r]
+        if j >= nu:
+            dv[j - nu] = rscale[j - nu] * res[r]
+    _backward(a, dv)
+    for s in range(nr):
+        if precise:
+            hi, e = _two_sum(lam[s], dv[s])
+            e += lam_lo[s]
+            lam[s] = hi + e
+            lam_lo[s] = e - (lam[s] - hi)
+        else:
+            lam[s] += dv[s]
+
+
+@njit(cache=True)
+def _column_size(mat, j):
+    """The sum of the magnitudes of column ``j`` of ``mat``."""
+    total = 0.0
+    for i in range(mat.shape[0]):
+        total += abs(mat[i, j])
+    return total
+
+
+@njit(cache=True)
+def _costate_bound(a, b, x0, wx, wu, umax, lam, lam_lo, precise, p, g, budget):
+    """A lower bound on the LP optimum from the costates (``lam``, plus ``lam_lo`` where
+    ``precise``), roundoff included.
+
+    With ``lam`` the multipliers of the dynamics, the Lagrangian's minimum over the inputs
+    and states is ``lam_0 . (A x0)``, less ``u_max max(0, |g| - w_u)`` per bounded input,
+    less ``budget * max(0, r - 1)`` with ``r`` the largest ``|p| / w_x`` over the states
+    and ``|g| / w_u`` over the unbounded inputs (their total cost is at most ``budget``, an
+    upper bound on the optimum, at any plan as good as the optimum). Each ``p`` and ``g``
+    enters with its roundoff added (``gamma`` times the size of its terms; where
+    ``precise``, the unit roundoff of its value, as the double-double sums are exact far
+    below it), so these terms are bounds; the roundoff of ``A x0`` and of the final sum is
+    subtracted. A variable of zero weight and no bound is free, and its multiplier must be
+    zero: one that is not zero within the roundoff of the costates' scale (``gamma`` times
+    the largest costate times its column of ``B``, or of ``[I; A]``) makes the bound minus
+    infinity; within it, it counts as zero (the bound is then that of a problem perturbed
+    at that level).
+    """
+    n, m = b.shape
+    horizon = lam.size // n
+    unit = 1.12e-16  # the unit roundoff 2^-53, rounded up
+    gamma = (n + 2) * unit  # bounds the roundoff of a sum of n + 1 products, relative
+    tiny = 1e-30  # bounds the roundoff of a double-double sum, relative to its terms
+    dual = 0.0
+    size = 0.0  # the magnitudes of the terms summed
+    slack = 0.0  # the roundoff of lam_0 . (A x0) from that of A x0
+    for i in range(n):
+        acc = 0.0
+        asize = 0.0
+        for j in range(n):
+            term = a[i, j] * x0[j]
+            acc += term
+            asize += abs(term)
+        lam0 = lam[i] + lam_lo[i] if precise else lam[i]
+        dual += lam0 * acc
+        size += abs(lam0 * acc)
+        slack += gamma * abs(lam0) * asize
+    scale = 0.0  # the largest costate
+    for s in range(lam.size):
+        scale = max(scale, abs(lam[s]))
+    ratio = 0.0
+    for k in range(horizon):
+        for q in range(m):
+            gj = abs(g[k * m + q])
             gsize = 0.0
-            for k in range(j, horizon):
-                for i in range(n):
-                    term = powers[k - j, i, q] * clipped[k * n + i]
-                    g += term
-                    gsize += abs(term)
-            excess = abs(g) - wu[q]
-            slack = 2.0 * tol[j * m + q] / cscale[j * m + q] + _ROUND_REL * gsize
+            for i in range(n):
+                gsize += abs(b[i, q] * lam[k * n + i])
+            err = unit * gj + tiny * gsize if precise else gamma * gsize
             ub = umax[q]
             if ub < np.inf:
-                allowance += ub * slack
-                if excess > 0.0:
-                    dual -= ub * excess
-            elif excess > slack:
-                dual = -np.inf
-    return dual, allowance + _ROUND_REL * size
+                if gj + err > wu[q]:
+                    dual -= ub * (gj + err - wu[q])
+                    size += ub * (gj + err - wu[q])
+            elif wu[q] > 0.0:
+                ratio = max(ratio, (gj + err) / wu[q])
+            elif gj > gamma * scale * _column_size(b, q):
+                return -np.inf
+        for i in range(n):
+            s = k * n + i
+            psize = abs(lam[s])
+            if k + 1 < horizon:
+                for j in range(n):
+                    psize += abs(a[j, i] * lam[(k + 1) * n + j])
+            err = unit * abs(p[s]) + tiny * psize if precise else gamma * psize
+            if wx[i] > 0.0:
+                ratio = max(ratio, (abs(p[s]) + err) / wx[i])
+            elif abs(p[s]) > gamma * scale * (1.0 + _column_size(a, i)):
+                return -np.inf
+    if ratio > 1.0:
+        dual -= budget * (ratio - 1.0)
+        size += budget * (ratio - 1.0)
+    return dual - slack - (n + horizon * m + 3) * unit * size
+
+
+@njit(cache=True)
+def _price_from_costates(tab, side, row_pair, col_pair, rho, ctol, prices):
+    """The multipliers ``rho`` of every column and the reduced-cost tolerances of those not
+    fixed or priced out, from the costates of ``prices = (A, B, w_x, w_u, R, C, lam, p, g,
+    res, dv)`` after one correction for the current basis (they are left updated). A
+    tolerance is ``_DUAL_REL`` times the size of the terms of the column's price from the
+    costates, which stays of the size of the objective where the condensed LP's sums
+    (``rho``'s own tolerances) are many orders larger."""
+    a, b, wx, wu, rscale, cscale, lam, p, g, res, dv = prices
+    n, m = b.shape
+    nu = rho.size
+    _costate_residuals(a, b, wx, wu, lam, lam, False, row_pair, side, rscale, cscale, p, g,
+                       res)  # fmt: skip
+    _correct_costates(a, tab, row_pair, col_pair, rscale, res, dv, lam, lam, False)
+    _costate_residuals(a, b, wx, wu, lam, lam, False, row_pair, side, rscale, cscale, p, g,
+                       res)  # fmt: skip
+    horizon = lam.size // n
+    for c in range(nu):
+        j = col_pair[c]
+        if j < nu:
+            k, q = divmod(j, m)
+            rho[c] = -cscale[j] * g[j]
+            size = wu[q]
+            for i in range(n):
+                size += abs(b[i, q] * lam[k * n + i])
+            size *= cscale[j]
+        else:
+            s = j - nu
+            k, i = divmod(s, n)
+            rho[c] = p[s] / rscale[s]
+            size = wx[i] + abs(lam[s])
+            if k + 1 < horizon:
+                for t in range(n):
+                    size += abs(a[t, i] * lam[(k + 1) * n + t])
+            size /= rscale[s]
+        if ctol[c] < np.inf:
+            ctol[c] = _DUAL_REL * size
+
+
+@njit(cache=True)
+def _certify(a, b, x0, wx, wu, umax, tab, side, rho, row_pair, col_pair, rscale, cscale, total,
+             lam, lam_lo, p, g, res, dv, from_basis):  # fmt: skip
+    """The best lower bound on the optimum (zero, or that of the basis's costates and their
+    refinements), stopping once it certifies the plan of cost ``total``: the costates
+    (those the tableau's multipliers give, where ``from_basis``, else those in ``lam``) and
+    one correction in doubles, then up to ``_DUAL_SWEEPS`` corrections in double-double
+    arithmetic (where large costates leave too few digits to their multipliers). ``lam``,
+    ``lam_lo``, ``p`` and ``g`` are left at the last costates."""
+    tol = _GAP_REL * max(1.0, total)
+    if from_basis:
+        _basis_costates(a, wx, side, rho, row_pair, col_pair, rscale, lam)
+    lam_lo[:] = 0.0
+    best = 0.0  # the objective is a sum of non-negative terms
+    for precise in (False, True):
+        for sweep in range(_DUAL_SWEEPS + 1 if precise else 2):
+            if sweep > 0:
+                _correct_costates(a, tab, row_pair, col_pair, rscale, res, dv, lam, lam_lo,
+                                  precise)  # fmt: skip
+            _costate_residuals(a, b, wx, wu, lam, lam_lo, precise, row_pair, side, rscale,
+                               cscale, p, g, res)  # fmt: skip
+            bound = _costate_bound(a, b, x0, wx, wu, umax, lam, lam_lo, precise, p, g,
+                                   2.0 * total)  # fmt: skip
+            best = max(best, bound)
+            if total - best <= tol:
+                return best
+    return best
+
+
+@njit(cache=True)
+def _refresh(inputs, states, lam, lam_lo, p, g, a, b, wx, wu, tab, val, side, rho, row_pair,
+             col_pair, rscale, cscale, res, dv):  # fmt: skip
+    """Restart the simplex at its basis from the refined plan and the costates: the basic
+    values from the plan and its rollout (a pair's side follows its value's sign), and the
+    costates refined for those sides (the iterations price from them)."""
+    nr, nu = tab.shape
+    flat_in = inputs.reshape(nu)
+    flat_states = states.reshape(nr)
+    for r in range(nr):
+        j = row_pair[r]
+        v = flat_in[j] / cscale[j] if j < nu else rscale[j - nu] * flat_states[j - nu]
+        val[r] = v
+        if v != 0.0:
+            side[r] = 1.0 if v > 0.0 else -1.0
+    for sweep in range(_DUAL_SWEEPS + 1):
+        if sweep > 0:
+            _correct_costates(a, tab, row_pair, col_pair, rscale, res, dv, lam, lam_lo, True)
+        _costate_residuals(a, b, wx, wu, lam, lam_lo, True, row_pair, side, rscale, cscale,
+                           p, g, res)  # fmt: skip
+    for s in range(nr):  # the costates in doubles, for the iterations that go on from them
+        lam[s] += lam_lo[s]
+
+
+@njit(cache=True)
+def solve_kernel(
+    a: np.ndarray,
+    b: np.ndarray,
+    x0: np.ndarray,
+    wx: np.ndarray,
+    wu: np.ndarray,
+    umax: np.ndarray,
+    tab: np.ndarray,
+    fwork: np.ndarray,
+    iwork: np.ndarray,
+    powers: np.ndarray,
+    max_iter: int,
+    inputs: np.ndarray,
+    states: np.ndarray,
+    info: np.ndarray,
+) -> int:
+    """Solve the condensed L1 MPC LP of ``(A, B, x0)`` over ``H = inputs.shape[0]`` steps.
+
+    ``tab`` (``M x N``), ``fwork``, ``iwork`` and ``powers`` (``H x n x m``) are work arrays
+    (see :func:`work_sizes`). Writes the clipped plan into ``inputs`` (H x m), its rollout
+    into ``states`` (H x n) and ``[objective, pivots, bound flips, kink crossings, dual
+    bound, Bland steps, refreshes]`` into ``info``; returns a status code (``OPTIMAL`` when
+    the duality gap certifies the plan).
+    """
+    horizon = inputs.shape[0]
+    n, m = b.shape
+    nu = horizon * m
+    nr = horizon * n
+    npairs = nu + nr
+    # Float work: per row, per column and per pair.
+    val = fwork[:nr]  # signed value of each row's basic pair
+    side = fwork[nr : 2 * nr]  # +1 / -1: which part of the row's pair is basic
+    h = fwork[2 * nr : 3 * nr]
+    cross_t = fwork[3 * nr : 4 * nr]
+    cross_g = fwork[4 * nr : 5 * nr]
+    lam = fwork[5 * nr : 6 * nr]  # costates
+    rho = fwork[6 * nr : 6 * nr + nu]  # pi^T (column of the positive part) per column
+    prow = fwork[6 * nr + nu : 6 * nr + 2 * nu]
+    rscale = fwork[6 * nr + 2 * nu : 7 * nr + 2 * nu]
+    cscale = fwork[7 * nr + 2 * nu : 7 * nr + 3 * nu]
+    col = fwork[7 * nr + 3 * nu : 8 * nr + 3 * nu]  # the entering column
+    base = 8 * nr + 3 * nu
+    pairs = fwork[base : base + 3 * npairs].reshape(3, npairs)
+    cost, upper, tol = pairs[0], pairs[1], pairs[2]
+    rows = fwork[base + 3 * npairs : base + 3 * npairs + 2 * nr].reshape(2, nr)
+    rcost, rupper = rows[0], rows[1]  # cost and bound of each row's pair
+    cols = fwork[base + 3 * npairs + 2 * nr : base + 3 * npairs + 2 * nr + 3 * nu].reshape(3, nu)
+    end = base + 3 * npairs + 2 * nr + 3 * nu
+    weight = fwork[end : end + nu]  # devex reference weight of each column
+    weight[:] = 1.0
+    flipped = fwork[end + nu : end + (n + 1) * nu].reshape(n, nu)  # see _setup
+    end += (n + 1) * nu
+    p = fwork[end : end + nr]  # the state rows' multipliers of the costates
+    res = fwork[end + nr : end + 2 * nr]  # residuals of the dual equations
+    dv = fwork[end + 2 * nr : end + 3 * nr]  # a correction of the costates
+    g = fwork[end + 3 * nr : end + 3 * nr + nu]  # the input prices of the costates
+    plan = fwork[end + 3 * nr + nu : end + 3 * nr + 2 * nu]  # the plan, scaled
+    best = fwork[end + 3 * nr + 2 * nu : end + 3 * nr + 3 * nu]
+    lam_lo = fwork[end + 3 * nr + 3 * nu : end + 4 * nr + 3 * nu]  # costates: low parts
+    row_pair = iwork[:nr]
+    cross_r = iwork[nr : 2 * nr]
+    crossed = iwork[2 * nr : 3 * nr]
+    col_pair = iwork[3 * nr : 3 * nr + nu]
+    nbv = iwork[3 * nr + nu : 3 * nr + 2 * nu]  # -1, 0, +1: a column's pair at -u_max, 0, u_max
+
+    _setup(a, b, x0, wx, wu, umax, tab, val, side, rho, tol, h, rscale, cscale, powers,
+           cost, upper, row_pair, col_pair, nbv, flipped)  # fmt: skip
+
+    # Reduced-cost tolerances, relative to the size of the terms of c_j - pi^T a_j.
+    for c in range(nu):
+        tol[c] = _DUAL_REL * (cost[c] + tol[c])
+        cols[0, c] = cost[c]
+        cols[1, c] = upper[c]
+    start_cost = 0.0
+    for r in range(nr):
+        tol[nu + r] = _DUAL_REL * cost[nu + r]
+        rcost[r] = cost[nu + r]
+        rupper[r] = np.inf
+        start_cost += cost[nu + r] * abs(val[r])
+    info[:] = 0.0
+    if start_cost == 0.0:  # the zero input costs nothing (the objective is non-negative)
+        plan[:] = 0.0
+        info[_INFO_OBJECTIVE] = _rollout(a, b, x0, wx, wu, umax, plan, cscale, inputs, states)
+        return OPTIMAL
+
+    # Iterate; certify the basis from its refined plan and costates; while that fails,
+    # restart from the refined plan and go on pricing from the costates (the condensed
+    # LP's multipliers, rho, and their tolerances can lose all their digits on explosive
+    # models; the tableau keeps them).
+    prices = (a, b, wx, wu, rscale, cscale, lam, p, g, res, dv)
+    while True:
+        costates = info[_INFO_REFRESHES] > 0
+        moves = info[_INFO_PIVOTS] + info[_INFO_FLIPS] + info[_INFO_CROSSINGS]
+        status = _iterate(tab, val, side, rho, prow, col, cross_t, cross_g, cross_r, crossed,
+                          pairs, rows, cols, weight, row_pair, col_pair, nbv, max_iter, info,
+                          costates, prices)  # fmt: skip
+        if status != OPTIMAL:
+            return status
+        if costates and info[_INFO_PIVOTS] + info[_INFO_FLIPS] + info[_INFO_CROSSINGS] == moves:
+            return NOT_CERTIFIED  # the costates found nothing to improve
+        _read_plan(val, row_pair, col_pair, nbv, upper, plan)
+        total = _refine_plan(a, b, x0, wx, wu, umax, tab, row_pair, col_pair, rscale, cscale,
+                             plan, best, inputs, states)  # fmt: skip
+        info[_INFO_OBJECTIVE] = total
+        dual = _certify(a, b, x0, wx, wu, umax, tab, side, rho, row_pair, col_pair, rscale,
+                        cscale, total, lam, lam_lo, p, g, res, dv, not costates)  # fmt: skip
+        info[_INFO_DUAL] = dual
+        for _ in range(_PRIMAL_SWEEPS):
+            if total - dual <= _GAP_REL * max(1.0, total):
+                break
+            refined = _refine_forward(a, b, x0, wx, wu, umax, tab, row_pair, col_pair, rscale,
+                                      cscale, plan, best, inputs, states, total)  # fmt: skip
+            if refined >= total:
+                break
+            total = refined
+        info[_INFO_OBJECTIVE] = total
+        if total - dual <= _GAP_REL * max(1.0, total):
+            return OPTIMAL
+        if info[_INFO_REFRESHES] == _REFRESHES:
+            return NOT_CERTIFIED
+        info[_INFO_REFRESHES] += 1
+        _refresh(inputs, states, lam, lam_lo, p, g, a, b, wx, wu, tab, val, side, rho,
+                 row_pair, col_pair, rscale, cscale, res, dv)  # fmt: skip
 
 
 def work_sizes(n: int, m: int, horizon: int) -> tuple[tuple[int, int], int, int]:
     """Shapes of the kernel's work arrays: the tableau, the float and the int vector."""
     nr, nu = horizon * n, horizon * m
-    return (nr, nu), 10 * nr + (7 + n) * nu + 3 * (nr + nu), 3 * nr + 2 * nu
+    return (nr, nu), 14 * nr + (10 + n) * nu + 3 * (nr + nu), 3 * nr + 2 * nu
 
 
 class Workspace(NamedTuple):
@@ -773,9 +1078,9 @@ class SimplexL1MPC:
     answered with the zero input: a model with a non-finite entry (never handed to the
     kernel) and a kernel failure (iteration limit, or a duality gap that does not certify
     the plan). ``last_info`` holds the last kernel call's pivots, bound flips, kink
-    crossings, dual bound and steps under Bland's rule. Work arrays are allocated for the
-    first model's dimensions and reused (so an instance is not for concurrent use); a
-    model of other dimensions gets new ones.
+    crossings, certified dual bound, steps under Bland's rule and re-pricings from the
+    costates. Work arrays are allocated for the first model's dimensions and reused (so an
+    instance is not for concurrent use); a model of other dimensions gets new ones.
     """
 
     def __init__(self, settings: MPCSettings | None = None) -> None:
@@ -800,7 +1105,7 @@ class SimplexL1MPC:
             or model.input_weights.shape != (m,)
             or model.u_max.shape != (m,)
         ):
-            model.validate()  # raises with the shapes in the message
+            model.validate()  # raises ValueError naming the array of the wrong shape
         arrays = [
             np.ascontiguousarray(v, dtype=np.float64)
             for v in (a, b, model.x0, model.state_weights, model.input_weights, model.u_max)
@@ -822,6 +1127,7 @@ class SimplexL1MPC:
             "kink_crossings": info[_INFO_CROSSINGS],
             "dual_bound": info[_INFO_DUAL],
             "bland_steps": info[_INFO_BLAND],
+            "refreshes": info[_INFO_REFRESHES],
         }
         if status != OPTIMAL:
             return self._fallback(model, STATUS_TEXT[status], iterations, start)
