@@ -5,15 +5,23 @@ after a warm-up, on one core."""
 
 from __future__ import annotations
 
+import itertools
 import time
 import tracemalloc
-from collections.abc import Callable
+from collections.abc import Callable, Iterator, Sequence
 
 import numpy as np
 
-from dualctrl_sim.model import f_compiled, f_reference, h_compiled, h_reference
-from dualctrl_sim.scenario import Scenario
-from planners.base import GaussianBelief
+from dualctrl_sim.model import (
+    DISCRETISATIONS,
+    REWARD_PRESETS,
+    f_compiled,
+    f_reference,
+    h_compiled,
+    h_reference,
+)
+from dualctrl_sim.scenario import Scenario, build_scenario
+from planners.base import GaussianBelief, LinearL1Model
 
 
 def median_us(fn: Callable[[], object], repeats: int, warmup: int = 20) -> float:
@@ -26,6 +34,42 @@ def median_us(fn: Callable[[], object], repeats: int, warmup: int = 20) -> float
         fn()
         times[i] = time.perf_counter() - t0
     return float(np.median(times) * 1e6)
+
+
+# Classes of MPC instances, (horizon, low mass and high friction, discretisation, reward
+# preset), for checking the MPC solvers against a reference (tests/test_l1_simplex.py and
+# scripts/simplex_benchmark.py --highs).
+MPC_HORIZONS = (4, 12, 20, 24)
+MPC_CLASSES = tuple(
+    itertools.product(MPC_HORIZONS, (False, True), DISCRETISATIONS, sorted(REWARD_PRESETS))
+)
+
+
+def mpc_instances(
+    count: int, seed: int, classes: Sequence[tuple] = MPC_CLASSES
+) -> Iterator[tuple[tuple, LinearL1Model]]:
+    """``count`` linear models of the push, cycling over ``classes``: the estimate
+    ~ N(1, 0.5) (parameters truncated to the scenario's bounds, as the problem does), and
+    in a low-mass class the mass within 12% of its lower bound and the friction in
+    [1.6, 3], where the Euler step multiplies the velocity by ``1 - dt mu / m < -1`` (an
+    explosive model; under zoh, ``e^(-dt mu / m)`` is close to 0). Yields ``(class,
+    model)``."""
+    from dualctrl_sim.problem import BoxPushProblem
+
+    problems = {
+        (d, p): BoxPushProblem(build_scenario({"discretisation": d, "reward_preset": p}))
+        for d in DISCRETISATIONS
+        for p in REWARD_PRESETS
+    }
+    lower = Scenario().param_lower_bound
+    rng = np.random.default_rng(seed)
+    for i in range(count):
+        key = classes[i % len(classes)]
+        _, low_mass, discretisation, preset = key
+        estimate = rng.normal(1.0, np.sqrt(0.5), 11)
+        if low_mass:
+            estimate[6], estimate[7] = rng.uniform(lower, 1.12 * lower), rng.uniform(1.6, 3.0)
+        yield key, problems[discretisation, preset].linear_model(estimate)
 
 
 def _ukf_case(scenario: Scenario, rng: np.random.Generator):

@@ -339,10 +339,11 @@ def _iterate(tab, val, side, rho, prow, col, cross_t, cross_g, cross_r, crossed,
             g = side[r] * col[r]
             if g > kink_tol:  # the basic part decreases: a kink at zero
                 part = max(side[r] * val[r], 0.0)
-                cross_t[ncross] = part / g
-                cross_g[ncross] = g
-                cross_r[ncross] = r
-                ncross += 1
+                if bland or part < t_hard * g:  # (a kink past a bound never counts)
+                    cross_t[ncross] = part / g
+                    cross_g[ncross] = g
+                    cross_r[ncross] = r
+                    ncross += 1
                 ub = rupper[r]
                 if ub < np.inf and not bland and g > ptol:  # through it, then the other bound
                     th = (part + ub) / g

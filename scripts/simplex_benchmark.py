@@ -7,7 +7,16 @@ the 90th and 99th percentiles), and of the bare kernel, the median pivots and it
 and how far OSQP's objective is from the simplex's (L1MPC warm-starts each solve from the
 previous one, as in closed loop, which on unrelated instances helps little).
 
+With ``--highs COUNT``, instead: the simplex against scipy's HiGHS on COUNT instances of
+``dualctrl_sim.bench.mpc_instances`` (horizons 4 to 24, low mass and high friction or not,
+Euler and zoh, both reward presets; the slow test in tests/test_l1_simplex.py checks the
+same 2000): per horizon and kind, the instances, the simplex's reported failures and its
+wrong answers (reported optimal, more than 1e-7 from HiGHS's optimum), the worst relative
+difference of a certified answer from HiGHS's optimum, how many of HiGHS's plans cost more
+than 1e-7 above its optimum when rolled out, and the median times of both.
+
     .venv/bin/python scripts/simplex_benchmark.py [--instances 2000] [--osqp-instances 200]
+    .venv/bin/python scripts/simplex_benchmark.py --highs 2000
 """
 
 from __future__ import annotations
@@ -16,12 +25,18 @@ import argparse
 import time
 
 import numpy as np
+from scipy.optimize import linprog
 
+from dualctrl_sim.bench import MPC_HORIZONS, mpc_instances
 from dualctrl_sim.problem import BoxPushProblem
 from dualctrl_sim.scenario import Scenario
 from planners.base import LinearL1Model
 from planners.l1_simplex import SimplexL1MPC, new_workspace, solve_kernel
-from planners.mpc import L1MPC
+from planners.mpc import L1MPC, MPCSettings, rollout
+
+# HiGHS's default feasibility tolerances (1e-7) leave its objective a few 1e-7 off the
+# optimum on explosive instances; these make it a reference to about 1e-10.
+TIGHT = {"primal_feasibility_tolerance": 1e-10, "dual_feasibility_tolerance": 1e-10}
 
 
 def instances(count: int, seed: int) -> list[LinearL1Model]:
@@ -61,12 +76,71 @@ def time_kernel(solver: SimplexL1MPC, models: list[LinearL1Model]) -> np.ndarray
     return times
 
 
+def compare_with_highs(count: int, seed: int) -> None:
+    """Print the simplex against HiGHS per horizon and kind (see the module docstring);
+    the simplex's solves are timed in a pass of their own, HiGHS's in another."""
+    solvers = {h: SimplexL1MPC(MPCSettings(horizon=h)) for h in MPC_HORIZONS}
+    lps = {h: L1MPC(MPCSettings(horizon=h)) for h in MPC_HORIZONS}
+    cases = list(mpc_instances(count, seed))
+    solutions = []
+    simplex_s = np.empty(count)
+    for i, (key, model) in enumerate(cases):
+        start = time.perf_counter()
+        solutions.append(solvers[key[0]].solve(model))
+        simplex_s[i] = time.perf_counter() - start
+    rows: dict = {}
+    failed_classes: dict = {}
+    highs_failures = 0
+    for i, ((key, model), solution) in enumerate(zip(cases, solutions, strict=True)):
+        lp = lps[key[0]].lp_matrices(model)
+        start = time.perf_counter()
+        result = linprog(lp.c, A_eq=lp.a_eq, b_eq=lp.b_eq, bounds=lp.bounds, method="highs",
+                         options=TIGHT)  # fmt: skip
+        row = rows.setdefault(key[:2], dict.fromkeys(("n", "fail", "wrong", "worst", "loose"), 0))
+        row.setdefault("s", []).append(simplex_s[i])
+        row.setdefault("h", []).append(time.perf_counter() - start)
+        row["n"] += 1
+        if result.status != 0:
+            highs_failures += 1
+            continue
+        scale = max(1.0, abs(result.fun))
+        if not solution.solved:
+            row["fail"] += 1
+            failed_classes[key] = failed_classes.get(key, 0) + 1
+        else:
+            difference = abs(solution.objective - result.fun) / scale
+            row["worst"] = max(row["worst"], difference)
+            row["wrong"] += difference > 1e-7
+        stages = result.x.reshape(key[0], -1)
+        m = model.b.shape[1]
+        plan = np.clip(stages[:, :m] - stages[:, m : 2 * m], -model.u_max, model.u_max)
+        row["loose"] += rollout(model, plan)[1] - result.fun > 1e-7 * scale
+    print(f"{count} instances (seed {seed}); HiGHS failed on {highs_failures}")
+    print(f"{'horizon':>7} {'low mass':>9} {'instances':>10} {'failures':>9} {'wrong':>6} "
+          f"{'worst diff':>11} {'HiGHS plan off':>15} {'simplex us':>11} "
+          f"{'HiGHS ms':>9}")  # fmt: skip
+    for (horizon, low_mass), row in sorted(rows.items()):
+        print(f"{horizon:>7} {'yes' if low_mass else 'no':>9} {row['n']:>10} {row['fail']:>9} "
+              f"{row['wrong']:>6} {row['worst']:>11.1e} {row['loose']:>15} "
+              f"{1e6 * np.median(row['s']):>11.1f} {1e3 * np.median(row['h']):>9.2f}")  # fmt: skip
+    total = sum(row["fail"] for row in rows.values())
+    print(f"failures: {total} of {count} ({100 * total / count:.2f}%)", end="")
+    print("".join(f"; {n} in {k}" for k, n in sorted(failed_classes.items())))
+    print("wrong: answers reported optimal more than 1e-7 from HiGHS's optimum; HiGHS plan "
+          "off: HiGHS's plan, rolled out, costs more than 1e-7 above its optimum")  # fmt: skip
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--instances", type=int, default=2000)
     parser.add_argument("--osqp-instances", type=int, default=200)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--highs", type=int, metavar="COUNT", help="compare with HiGHS instead")
     args = parser.parse_args()
+    if args.highs:
+        SimplexL1MPC().solve(instances(1, args.seed)[0])  # compile or load the cache
+        compare_with_highs(args.highs, args.seed)
+        return
     models = instances(args.instances, args.seed)
     explosive = sum(model.a[3, 3] < -1.0 or model.a[4, 4] < -1.0 for model in models)
 

@@ -13,9 +13,9 @@ import pytest
 from scipy.optimize import linprog
 from test_mpc import double_integrator
 
-from dualctrl_sim.model import DISCRETISATIONS, REWARD_PRESETS
+from dualctrl_sim.bench import MPC_CLASSES, MPC_HORIZONS, mpc_instances
 from dualctrl_sim.problem import BoxPushProblem
-from dualctrl_sim.scenario import Scenario, build_scenario
+from dualctrl_sim.scenario import Scenario
 from planners.base import LinearL1Model
 from planners.l1_simplex import SimplexL1MPC
 from planners.mpc import L1MPC, MPCSettings, rollout
@@ -102,40 +102,15 @@ def test_matches_highs_on_random_pushes():
     assert mpc.rebuilds == 0
 
 
-HORIZONS = (4, 12, 20, 24)
-CLASSES = list(itertools.product(HORIZONS, (False, True), DISCRETISATIONS, sorted(REWARD_PRESETS)))
-
-
-def class_instances(count: int, seed: int, classes=CLASSES):
-    """``count`` push models cycling over ``classes`` of (horizon, low mass and high
-    friction, discretisation, reward preset): the estimate ~ N(1, 0.5), and in the second
-    kind the mass within 12% of the lower bound and the friction in [1.6, 3], where the
-    Euler step multiplies the velocity by ``1 - dt mu / m < -1`` (explosive; under zoh,
-    ``e^(-dt mu / m)`` is close to 0). Yields ``(class, model)``."""
-    problems = {
-        (d, p): BoxPushProblem(build_scenario({"discretisation": d, "reward_preset": p}))
-        for d in DISCRETISATIONS
-        for p in REWARD_PRESETS
-    }
-    rng = np.random.default_rng(seed)
-    for i in range(count):
-        key = classes[i % len(classes)]
-        _, low_mass, discretisation, preset = key
-        estimate = rng.normal(1.0, np.sqrt(0.5), 11)
-        if low_mass:
-            estimate[6], estimate[7] = rng.uniform(LOWER, 1.12 * LOWER), rng.uniform(1.6, 3.0)
-        yield key, problems[discretisation, preset].linear_model(estimate)
-
-
-def compare_with_highs(count: int, seed: int, classes=CLASSES) -> dict:
-    """Solve ``count`` instances of :func:`class_instances`; every certified answer must be
+def compare_with_highs(count: int, seed: int, classes=MPC_CLASSES) -> dict:
+    """Solve ``count`` instances of ``mpc_instances``; every certified answer must be
     HiGHS's optimum to 1e-7 and its dual bound must not exceed it. Returns the failures per
     class, the worst relative difference and the number of instances per class."""
-    solvers = {h: SimplexL1MPC(MPCSettings(horizon=h)) for h in HORIZONS}
+    solvers = {h: SimplexL1MPC(MPCSettings(horizon=h)) for h in MPC_HORIZONS}
     failures: dict = {}
     sizes: dict = {}
     worst = 0.0
-    for key, model in class_instances(count, seed, classes):
+    for key, model in mpc_instances(count, seed, classes):
         horizon = key[0]
         mpc = solvers[horizon]
         solution = mpc.solve(model)
@@ -157,32 +132,34 @@ def compare_with_highs(count: int, seed: int, classes=CLASSES) -> dict:
 
 def test_explosive_long_horizons_are_exact_or_reported():
     # Mass near its lower bound and a large friction make the Euler model explosive; over
-    # 20 and 24 steps its condensed LP spans ~14 orders of magnitude. The simplex used to
-    # certify plans far from HiGHS's optimum here (a roundoff allowance that grew with
-    # those magnitudes). Now every answer is HiGHS's optimum, or a counted failure: where
-    # no plan in doubles comes within the certificate's 1e-9 (measured: 18% at horizon 24
-    # with the code's weights, ~1% at 20, none with the paper's).
-    explosive = [c for c in CLASSES if c[0] >= 20 and c[1] and c[2] == "euler"]
+    # 20 and 24 steps its condensed LP spans some 14 orders of magnitude. The simplex used
+    # to certify plans far from HiGHS's optimum here (a roundoff allowance that grew with
+    # those magnitudes, added to the tolerance). Now every answer is HiGHS's optimum or a
+    # counted failure, where no plan in doubles came within the certificate's 1e-9 (of the
+    # 2000 instances below: 11 of 62 at horizon 24 with the code's weights, 1 of 62 with
+    # the paper's, 3 of 62 at horizon 20 with the code's, none with the paper's).
+    explosive = [c for c in MPC_CLASSES if c[0] >= 20 and c[1] and c[2] == "euler"]
     result = compare_with_highs(80, seed=20, classes=explosive)
     assert sum(result["failures"].values()) <= 8, result["failures"]
 
 
 def test_matches_highs_or_fails_across_classes():
-    # 8 instances of each of the 32 classes (horizon x explosive or not x discretisation x
-    # reward preset); the 2000-instance version below is marked slow.
-    result = compare_with_highs(256, seed=2026)
+    # 8 instances of each of the 32 classes (horizon x low mass or not x discretisation x
+    # reward preset); the 2000 instances below are a slow test.
+    result = compare_with_highs(256, seed=0)
     assert all(key[0] >= 20 and key[1] for key in result["failures"]), result["failures"]
-    assert sum(result["failures"].values()) <= 3
+    assert sum(result["failures"].values()) <= 3, result["failures"]
 
 
 @pytest.mark.slow  # about 20 s: run by .ci/run after the default suite
 def test_matches_highs_or_fails_on_2000_instances():
-    # Measured: 12 failures of 2000 (0.6%; 11 at horizon 24 and 1 at 20, all explosive,
-    # Euler, the code's weights), worst difference 9e-10 of the optimum.
-    result = compare_with_highs(2000, seed=2026)
+    # As scripts/simplex_benchmark.py --highs 2000 prints: 15 failures (0.75%), all at
+    # horizons 20 and 24 with low mass under Euler; certified answers within 2e-9 of
+    # HiGHS's optimum (HiGHS's own accuracy).
+    result = compare_with_highs(2000, seed=0)
     assert all(key[0] >= 20 and key[1] for key in result["failures"]), result["failures"]
     assert sum(result["failures"].values()) <= 20, result["failures"]
-    assert set(result["sizes"]) == set(CLASSES)
+    assert set(result["sizes"]) == set(MPC_CLASSES)
 
 
 def test_degenerate_instances():
