@@ -22,6 +22,7 @@ from dualctrl_sim.model import (
 )
 from dualctrl_sim.scenario import Scenario, build_scenario
 from planners.base import GaussianBelief, LinearL1Model
+from planners.mpc import LPSolver
 
 
 def median_us(fn: Callable[[], object], repeats: int, warmup: int = 20) -> float:
@@ -86,7 +87,8 @@ def run_benchmarks(scenario: Scenario | None = None, quick: bool = False) -> dic
     """Run every benchmark; a flat dict of medians (``_us``: microseconds, ``_ms``:
     milliseconds), ratios, iteration and node counts and the MCTS search's peak memory
     (``_mb``), named by what they measure. The MPC solves models at 64 perturbed estimates
-    in turn, OSQP warm-started from the previous one's solution."""
+    in turn with each solver (``mpc_simplex_*``, ``mpc_osqp_*``; OSQP warm-started from
+    the previous one's solution); ``mpc_solve_us`` is the scenario's ``mpc_solver``'s."""
     from dualctrl_sim.problem import BoxPushProblem
     from planners.l1_simplex import SimplexL1MPC
     from planners.mpc import L1MPC, MPCSettings
@@ -105,37 +107,47 @@ def run_benchmarks(scenario: Scenario | None = None, quick: bool = False) -> dic
     ukf_fast, ukf_ref = float(np.median(fast_t)), float(np.median(ref_t))
 
     problem = BoxPushProblem(scenario)
-    mpc = L1MPC(MPCSettings(horizon=scenario.mpc_horizon))
     estimates = [belief.mean + rng.normal(0, 0.05, 11) for _ in range(64)]
     models = [problem.linear_model(e) for e in estimates]
-    counter = iter(range(10**9))
-    iterations: list[int] = []
-
-    def mpc_step() -> None:
-        iterations.append(mpc.solve(models[next(counter) % len(models)]).iterations)
-
-    mpc_us = median_us(mpc_step, reps // 3)
-
-    simplex = SimplexL1MPC(MPCSettings(horizon=scenario.mpc_horizon))
-    simplex_us = median_us(lambda: simplex.solve(models[next(counter) % len(models)]), reps)
+    mpc: dict[str, float] = {}
+    for name, solver in (("simplex", SimplexL1MPC), ("osqp", L1MPC)):
+        mpc |= _mpc_benchmark(name, solver(MPCSettings(horizon=scenario.mpc_horizon)), models,
+                              reps if name == "simplex" else reps // 3)  # fmt: skip
+    mpc["mpc_solve_us"] = mpc[f"mpc_{scenario.mpc_solver}_us"]
 
     xi = belief.mean
     return (
         tree_benchmarks(scenario, quick)
         | world_benchmarks(scenario, quick)
+        | mpc
         | {
-            "mpc_simplex_us": simplex_us,
             "ukf_fast_us": ukf_fast,
             "ukf_filterpy_us": ukf_ref,
             "ukf_speedup": ukf_ref / ukf_fast,
-            "mpc_solve_us": mpc_us,
-            "mpc_iterations_median": float(np.median(iterations)),
             "f_compiled_us": median_us(lambda: f_compiled(xi, u, scenario.dt), reps),
             "h_compiled_us": median_us(lambda: h_compiled(xi, u), reps),
             "f_reference_us": median_us(lambda: f_reference(xi, u, scenario.dt), reps),
             "h_reference_us": median_us(lambda: h_reference(xi, u), reps),
         }
     )
+
+
+def _mpc_benchmark(
+    name: str, solver: LPSolver, models: list[LinearL1Model], reps: int
+) -> dict[str, float]:
+    """Median wall time of one ``solver.solve`` over ``models`` in turn (OSQP warm-started
+    from the previous one's solution), its median iterations and its fallbacks."""
+    counter = iter(range(10**9))
+    iterations: list[int] = []
+
+    def step() -> None:
+        iterations.append(solver.solve(models[next(counter) % len(models)]).iterations)
+
+    return {
+        f"mpc_{name}_us": median_us(step, reps),
+        f"mpc_{name}_iterations_median": float(np.median(iterations)),
+        f"mpc_{name}_fallbacks": float(solver.fallbacks),
+    }
 
 
 def tree_benchmarks(scenario: Scenario, quick: bool = False) -> dict[str, float]:

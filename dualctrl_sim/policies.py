@@ -15,9 +15,10 @@ from dualctrl_sim.scenario import ConfigError, Scenario
 from planners.actions import diagonal_actions, mixed_actions, mpc_actions, uniform_actions
 from planners.base import Planner
 from planners.bounding import bounded_actions
+from planners.l1_simplex import SimplexL1MPC
 from planners.leaf_values import immediate_reward_value, rollout_value_estimate
 from planners.mcts import MCTSPlanner
-from planners.mpc import MPCPlanner, MPCSettings
+from planners.mpc import L1MPC, MPCPlanner, MPCSettings
 from planners.qmdp import QMDPPlanner
 from planners.tree_search import Plugin, TreeSearchPlanner
 
@@ -35,7 +36,11 @@ class PolicySetup:
 
 
 def _mpc(problem: BoxPushProblem) -> MPCPlanner:
-    return MPCPlanner(problem, MPCSettings(horizon=problem.scenario.mpc_horizon))
+    """Certainty-equivalent MPC over the scenario's ``mpc_horizon``, its LP solved by the
+    scenario's ``mpc_solver``: the exact compiled simplex (the default) or OSQP."""
+    scenario = problem.scenario
+    solver = {"simplex": SimplexL1MPC, "osqp": L1MPC}[scenario.mpc_solver]
+    return MPCPlanner(problem, MPCSettings(horizon=scenario.mpc_horizon), solver)
 
 
 def _tree(

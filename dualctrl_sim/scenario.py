@@ -119,6 +119,7 @@ class Scenario:
     ukf_kappa: float = 0.0
     ukf_backend: str = "fast"
     mpc_horizon: int = 12
+    mpc_solver: str = "simplex"  # the MPC baselines' LP solver: "simplex" (exact) or "osqp"
     cautious_noise_factor: float = 2.0  # mpc-cautious: the filter's process noise x factor
     terminal_cov_trace: float = 1000.0  # a belief with a larger covariance trace is terminal
     # Tree search (mcts, qmdp): MCTS.jl's DPW settings; defaults are the paper's tuned ones.
@@ -398,6 +399,8 @@ def _validate(s: Scenario) -> None:
         raise ConfigError(f"steps: must be at least 1, got {s.steps}")
     if s.mpc_horizon < 1:
         raise ConfigError(f"mpc_horizon: must be at least 1, got {s.mpc_horizon}")
+    if s.mpc_solver not in ("simplex", "osqp"):
+        raise ConfigError(f"mpc_solver: expected one of ['simplex', 'osqp'], got {s.mpc_solver!r}")
     if s.seed < 0:
         raise ConfigError(f"seed: must be non-negative, got {s.seed}")
     try:

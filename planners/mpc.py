@@ -26,9 +26,10 @@ one step (the usual receding-horizon guess).
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from types import SimpleNamespace
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 import osqp
@@ -407,13 +408,35 @@ class L1MPC:
         return zero_input_solution(model, self.settings.horizon, status, iterations, start)
 
 
+class LPSolver(Protocol):
+    """What :class:`MPCPlanner` needs of a solver of the MPC LP: :class:`L1MPC` (OSQP) and
+    ``planners.l1_simplex.SimplexL1MPC`` (exact) are two, each constructed from
+    :class:`MPCSettings`."""
+
+    fallbacks: int
+
+    def solve(self, model: LinearL1Model) -> MPCSolution:
+        """The plan on ``model``, or the zero-input fallback."""
+        ...
+
+    def reset(self) -> None:
+        """Forget what is carried between solves (a warm start)."""
+        ...
+
+
 class MPCPlanner:
     """Certainty-equivalent MPC: plan on the problem's linear model at the belief mean and
-    apply the first input. It ignores the belief's covariance, so it never probes to learn."""
+    apply the first input. It ignores the belief's covariance, so it never probes to learn.
+    ``solver`` is the class of the LP solver, constructed with ``settings``."""
 
-    def __init__(self, problem: LinearisableProblem, settings: MPCSettings | None = None) -> None:
+    def __init__(
+        self,
+        problem: LinearisableProblem,
+        settings: MPCSettings | None = None,
+        solver: Callable[[MPCSettings | None], LPSolver] = L1MPC,
+    ) -> None:
         self.problem = problem
-        self.mpc = L1MPC(settings)
+        self.mpc = solver(settings)
 
     def act(
         self, belief: GaussianBelief, rng: np.random.Generator
@@ -430,5 +453,5 @@ class MPCPlanner:
         return solution.u0, info
 
     def reset(self) -> None:
-        """Drop the warm start carried between decisions."""
+        """Drop what the solver carries between decisions (OSQP's warm start)."""
         self.mpc.reset()

@@ -63,6 +63,7 @@ def test_config_file_and_user_planner(tmp_path):
         (None, ["--planner", "qmdp", "--discount", "1.5"], "tree_discount: must be in (0, 1)"),
         (None, ["--time-budget-ms", "-5"], "tree_time_budget_ms: must be positive"),
         ("tree_leaf_value = 'mean'\n", [], "tree_leaf_value: expected one of"),
+        ("mpc_solver = 'ecos'\n", [], "mpc_solver: expected one of ['simplex', 'osqp']"),
     ],
 )
 def test_bad_input_is_one_line_and_exit_2(tmp_path, toml, args, message):
@@ -85,6 +86,9 @@ def test_bench_json(tmp_path):
     p = dualctrl("bench", "--quick", "--json", out)
     assert p.returncode == 0, p.stderr
     data = json.loads(out.read_text())
-    keys = ("ukf_fast_us", "ukf_filterpy_us", "ukf_speedup", "mpc_solve_us", "mpc_simplex_us")
+    keys = ("ukf_fast_us", "ukf_filterpy_us", "ukf_speedup", "mpc_solve_us", "mpc_osqp_us")
     for key in (*keys, "mcts_decision_ms", "qmdp_decision_ms", "mcts_search_peak_mb"):
         assert data[key] > 0
+    # Both MPC solvers; the baselines' default, the simplex, is mpc_solve_us.
+    assert data["mpc_solve_us"] == data["mpc_simplex_us"]
+    assert data["mpc_simplex_fallbacks"] == 0

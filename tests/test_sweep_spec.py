@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from cli_helpers import dualctrl
 
-from dualctrl_sim.experiments.spec import episode_seed, load_spec
+from dualctrl_sim.experiments.spec import changed_fields, episode_seed, load_spec
 from dualctrl_sim.experiments.store import ResultsStore, decode_array, encode_array
 from dualctrl_sim.scenario import ConfigError
 
@@ -89,6 +89,13 @@ def test_spec_hash_follows_what_decides_the_results(tmp_path):
     for change in (("seed = 3", "seed = 4"), ("steps = 5", "steps = 6"), ("0.2", "0.3")):
         changed = SPEC.format(planners='["mpc"]').replace(*change)
         assert load_spec(write_spec(tmp_path, changed, "c.toml")).spec_hash != base.spec_hash
+    # The MPC baselines' solver decides their results. The simplex became the default after
+    # stores of OSQP's were written: those keep their hash, and the default's is new.
+    osqp = SPEC.format(planners='["mpc"]').replace("steps = 5", 'steps = 5\nmpc_solver = "osqp"')
+    osqp_spec = load_spec(write_spec(tmp_path, osqp, "o.toml"))
+    assert osqp_spec.spec_hash != base.spec_hash
+    assert changed_fields(osqp_spec.conditions[0].scenario).get("mpc_solver") is None
+    assert changed_fields(base.conditions[0].scenario)["mpc_solver"] == "simplex"
 
 
 def test_config_file_in_the_scenario_table(tmp_path):

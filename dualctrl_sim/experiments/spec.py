@@ -115,10 +115,18 @@ class SweepSpec:
         return out
 
 
+# Fields added at a default that changed what an episode does: a hash compares them with
+# the behaviour the stores written before had, so those stores are not taken for the new
+# behaviour's (the MPC baselines solved their LP with OSQP until the simplex became the
+# default; docs/FIDELITY.md).
+HASHED_FROM = {"mpc_solver": "osqp"}
+
+
 def changed_fields(scenario: Scenario) -> dict[str, Any]:
-    """The fields of ``scenario`` that differ from the defaults: what a hash of it covers,
-    so that a field added later at a default that keeps the old behaviour changes no hash."""
-    defaults = Scenario().to_dict()
+    """The fields of ``scenario`` that differ from the defaults (from ``HASHED_FROM`` for
+    those in it): what a hash of it covers, so that a field added later at a default that
+    keeps the old behaviour changes no hash, and one whose default changed it does."""
+    defaults = Scenario().to_dict() | HASHED_FROM
     return {k: v for k, v in scenario.to_dict().items() if v != defaults[k]}
 
 
