@@ -40,7 +40,24 @@ def run_episode(
     """Run one closed-loop episode and return its per-step record and summary.
 
     ``tree_steps``: the steps at which a tree planner (one with an ``export_tree``
-    attribute) is asked for its whole tree, for the recording."""
+    attribute) is asked for its whole tree, for the recording. Ctrl-C is KeyboardInterrupt,
+    also where it came while a compiled kernel was calling back into Python (numba does, to
+    build some objects), which turns it into a SystemError."""
+    try:
+        return _run_episode(scenario, policy, episode, tree_steps)
+    except SystemError as exc:
+        cause = exc.__cause__
+        while cause is not None and not isinstance(cause, KeyboardInterrupt):
+            cause = cause.__cause__
+        if cause is None:
+            raise
+        raise KeyboardInterrupt from exc
+
+
+def _run_episode(
+    scenario: Scenario, policy: PolicySetup, episode: int, tree_steps: Collection[int]
+) -> EpisodeResult:
+    """``run_episode``'s episode."""
     rngs = episode_streams(scenario.seed, episode)
     state_w = scenario.reward_weights.state_vector()
     input_w = scenario.reward_weights.input_vector()

@@ -25,6 +25,7 @@ one step (the usual receding-horizon guess).
 
 from __future__ import annotations
 
+import ctypes
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -214,6 +215,20 @@ class _Layout:
         return stages[:, 2 * self.m : 2 * self.m + self.n] - stages[:, 2 * self.m + self.n :]
 
 
+def _interrupt_record(solver: osqp.OSQP) -> Callable[[], int]:
+    """OSQP's record of a SIGINT since its last solve began (``osqp_is_interrupted``, which
+    its algebra's extension module exports): set by its handler whenever the signal came,
+    where the status tells only of one that came while OSQP still looked. A function
+    returning 0 where the module does not export it."""
+    try:
+        record = ctypes.CDLL(solver.ext.__file__).osqp_is_interrupted
+    except (AttributeError, OSError):
+        return lambda: 0
+    record.restype = ctypes.c_int
+    record.argtypes = []
+    return record
+
+
 def _shifted(v: np.ndarray, stage_size: int) -> np.ndarray:
     """``v`` moved one stage earlier, its last stage repeated: the receding-horizon guess."""
     return np.concatenate((v[stage_size:], v[-stage_size:]))
@@ -279,6 +294,7 @@ class L1MPC:
         self._scale = np.empty(0)
         self._warm: tuple[np.ndarray, np.ndarray] | None = None
         self._rho0 = 0.0
+        self._interrupted: Callable[[], int] = lambda: 0
 
     def reset(self) -> None:
         """Drop the warm start: the next solve starts OSQP from zero and its initial rho."""
@@ -340,12 +356,22 @@ class L1MPC:
         self, solver: osqp.OSQP, layout: _Layout, warm: tuple[np.ndarray, np.ndarray] | None
     ) -> SimpleNamespace:
         """One OSQP solve from the warm start ``(x, y)``; when it is None, from zero and with
-        the initial step size ``rho`` (adaptive rho carries it over from the last solve)."""
+        the initial step size ``rho`` (adaptive rho carries it over from the last solve).
+
+        OSQP installs a SIGINT handler of its own while it solves (even where SIGINT is
+        ignored), so Ctrl-C there only ends the solve, as ``interrupted``, or, in its last
+        steps and its polishing, after OSQP last looked, nothing at all; and Python never
+        sees it. The interrupt is raised here, from the status or from OSQP's own record of
+        it, so that it stops the program as anywhere else and an interrupted solve never
+        passes for a result (a failed one would be answered with the zero input)."""
         if warm is None:
             solver.update_settings(rho=self._rho0)
             warm = (np.zeros(layout.num_vars), np.zeros(layout.num_rows))
         solver.warm_start(x=warm[0], y=warm[1])
-        return solver.solve(raise_error=False)
+        result = solver.solve(raise_error=False)
+        if result.info.status_val == osqp.SolverStatus.OSQP_SIGINT or self._interrupted():
+            raise KeyboardInterrupt
+        return result
 
     def _prepare(self, model: LinearL1Model) -> tuple[osqp.OSQP, _Layout]:
         """The OSQP problem holding ``model``'s matrix and cost: set up, or updated in place
@@ -399,6 +425,7 @@ class L1MPC:
             verbose=False,
         )
         self._rho0 = self._solver.settings.rho
+        self._interrupted = _interrupt_record(self._solver)
 
     def _fallback(
         self, model: LinearL1Model, status: str, iterations: int, start: float

@@ -33,27 +33,44 @@ SINGLE_THREADED = {
 
 @dataclass(frozen=True)
 class TaskOutcome:
-    """What came back for one task: its row, or the error that stopped it."""
+    """What came back for one task: its row, or the error that stopped it, or that it was
+    interrupted (Ctrl-C reached the worker)."""
 
     task: EpisodeTask
     row: dict[str, Any] | None
     error: str = ""
+    interrupted: bool = False
 
 
 def run_safely(task: EpisodeTask) -> TaskOutcome:
     """Run one task in a worker; an unexpected exception comes back as text instead of
-    ending the sweep, so the other episodes still run and are stored."""
+    ending the sweep, so the other episodes still run and are stored. An interrupt comes
+    back as such: raised out of a pool's task it would end the worker without an answer,
+    and the pool would wait for that task for ever."""
     from dualctrl_sim.experiments.tasks import run_task
 
     try:
         return TaskOutcome(task, run_task(task))
     except Exception as exc:
         return TaskOutcome(task, None, f"{type(exc).__name__}: {exc}")
+    except KeyboardInterrupt:
+        return TaskOutcome(task, None, "interrupted", interrupted=True)
+
+
+def _delivered(outcome: TaskOutcome) -> TaskOutcome:
+    """``outcome``, or KeyboardInterrupt in the parent if the task was interrupted: Ctrl-C
+    stops the whole command, wherever it was caught, and the interrupted episode is not a
+    result."""
+    if outcome.interrupted:
+        raise KeyboardInterrupt
+    return outcome
 
 
 def _worker_init(parent_pid: int) -> None:
     """Leave Ctrl-C to the parent, and die with the parent even if it is killed outright
-    (``kill -9``), instead of living on as an orphan holding a core."""
+    (``kill -9``), instead of living on as an orphan holding a core. (OSQP takes SIGINT
+    over while it solves all the same: the MPC on OSQP raises it as KeyboardInterrupt, and
+    ``run_safely`` hands that back as an interrupted task.)"""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     if sys.platform.startswith("linux"):
         pr_set_pdeathsig = 1
@@ -69,7 +86,8 @@ def run_local(tasks: Sequence[EpisodeTask], workers: int) -> Iterator[TaskOutcom
     context = multiprocessing.get_context("spawn")  # no inherited locks or compiled state
     pool = context.Pool(workers, initializer=_worker_init, initargs=(os.getpid(),))
     try:
-        yield from pool.imap_unordered(run_safely, tasks, chunksize=1)
+        for outcome in pool.imap_unordered(run_safely, tasks, chunksize=1):
+            yield _delivered(outcome)
         pool.close()
     finally:
         pool.terminate()  # on Ctrl-C or an error in the parent: stop the workers now
@@ -99,7 +117,7 @@ def run_ray(
         pending = [remote.remote(task) for task in tasks]
         while pending:
             done, pending = ray.wait(pending, num_returns=1)
-            yield ray.get(done[0])
+            yield _delivered(ray.get(done[0]))
     finally:
         for ref in pending:
             ray.cancel(ref, force=True)
