@@ -11,7 +11,7 @@ from collections.abc import Callable, Collection
 
 import numpy as np
 
-from dualctrl_sim.episode_log import EpisodeLog, decide
+from dualctrl_sim.episode_log import EpisodeLog, decide, interrupted
 from dualctrl_sim.policies import PolicySetup
 from dualctrl_sim.results import EpisodeResult
 from dualctrl_sim.scenario import Scenario
@@ -40,7 +40,25 @@ def run_episode(
 
     ``tree_steps``: the steps at which a tree planner (a ``planners.base.TreePlanner``) is
     asked for its whole tree, for the recording; ``progress(1)`` is called after each step
-    (e.g. a progress bar's ``update``)."""
+    (e.g. a progress bar's ``update``). Ctrl-C is KeyboardInterrupt, also where it came while
+    a compiled kernel was calling back into Python (numba does, to build some objects), which
+    turns it into a SystemError."""
+    try:
+        return _run_episode(scenario, policy, episode, tree_steps, progress)
+    except SystemError as exc:
+        if not interrupted(exc):
+            raise
+        raise KeyboardInterrupt from exc
+
+
+def _run_episode(
+    scenario: Scenario,
+    policy: PolicySetup,
+    episode: int,
+    tree_steps: Collection[int],
+    progress: Callable[[int], object] | None,
+) -> EpisodeResult:
+    """``run_episode``'s episode: Algorithm 1."""
     rngs = episode_streams(scenario.seed, episode)
     world = make_truth(scenario)
     estimator = scenario.make_ukf(noise_factor=policy.filter_noise_factor)

@@ -24,6 +24,16 @@ class PlannerFault(RuntimeError):
         super().__init__(f"planner {planner!r} failed at step {step}: {fault}")
 
 
+def interrupted(exc: BaseException) -> bool:
+    """Whether ``exc`` is Ctrl-C in disguise: a KeyboardInterrupt that came while a compiled
+    kernel was calling back into Python (numba does, to build some objects), which numba
+    turns into a SystemError caused by it."""
+    cause = exc.__cause__
+    while cause is not None and not isinstance(cause, KeyboardInterrupt):
+        cause = cause.__cause__
+    return cause is not None
+
+
 class Decision(NamedTuple):
     """One decision: the input applied (clipped to the box), the planner's info and its
     wall time."""
@@ -43,9 +53,9 @@ def decide(
     t0 = time.perf_counter()
     try:
         u, info = planner.act(belief, rng)
-    except (KeyboardInterrupt, SystemExit):
-        raise
     except Exception as exc:
+        if interrupted(exc):
+            raise KeyboardInterrupt from exc
         raise PlannerFault(name, step, f"{type(exc).__name__}: {exc}") from exc
     seconds = time.perf_counter() - t0
     try:

@@ -21,6 +21,7 @@ from planners.actions import (
 )
 from planners.base import GaussianBelief, Planner
 from planners.bounding import bounded_actions
+from planners.l1_simplex import SimplexL1MPC
 from planners.leaf_values import (
     immediate_reward_value,
     mpc_plan_value,
@@ -28,7 +29,7 @@ from planners.leaf_values import (
     rollout_value_estimate,
 )
 from planners.mcts import mcts_settings
-from planners.mpc import MPCPlanner, MPCSettings
+from planners.mpc import L1MPC, MPCPlanner, MPCSettings
 from planners.qmdp import qmdp_settings
 from planners.rollout import RolloutPlanner
 from planners.tree_search import Plugin, SearchSettings, TreeSearchPlanner
@@ -69,7 +70,11 @@ class PolicySetup:
 
 
 def _mpc(problem: BoxPushProblem) -> MPCPlanner:
-    return MPCPlanner(problem, MPCSettings(horizon=problem.scenario.mpc_horizon))
+    """Certainty-equivalent MPC over the scenario's ``mpc_horizon``, its LP solved by the
+    scenario's ``mpc_solver``: the exact compiled simplex (the default) or OSQP."""
+    scenario = problem.scenario
+    solver = {"simplex": SimplexL1MPC, "osqp": L1MPC}[scenario.mpc_solver]
+    return MPCPlanner(problem, MPCSettings(horizon=scenario.mpc_horizon), solver)
 
 
 def _tree(

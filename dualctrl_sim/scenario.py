@@ -57,6 +57,7 @@ RANDOM_ACTIONS = ("independent", "diagonal")
 INITIAL_DRAWS = ("truth", "estimate")
 BOUND_FALLBACKS = ("last", "smallest")  # planners.bounding.FALLBACKS
 BELIEF_REWARDS = ("mean", "expected")
+MPC_SOLVERS = ("simplex", "osqp")
 # An episode keeps (steps + 1) 11 x 11 covariances and more per step: this many steps
 # take about 100 MB, which every machine the benchmark runs on can hold.
 MAX_STEPS = 100_000
@@ -210,6 +211,11 @@ class Scenario:
     mpc_horizon: int = setting(
         12, Integer(1, 100), "the MPC horizon (steps)", option="horizon", group="episode"
     )
+    mpc_solver: str = setting(
+        "simplex", Choice(MPC_SOLVERS),
+        "the MPC baselines' LP solver: the exact compiled simplex, or OSQP (docs/simplex.md)",
+        option="mpc_solver", group="episode",
+    )  # fmt: skip
     cautious_noise_factor: float = setting(
         2.0, _POSITIVE,
         "mpc-cautious: the filter's process noise times this",

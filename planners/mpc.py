@@ -25,10 +25,12 @@ one step (the usual receding-horizon guess).
 
 from __future__ import annotations
 
+import ctypes
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from types import SimpleNamespace
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 import osqp
@@ -213,25 +215,23 @@ class _Layout:
         return stages[:, 2 * self.m : 2 * self.m + self.n] - stages[:, 2 * self.m + self.n :]
 
 
+def _interrupt_record(solver: osqp.OSQP) -> Callable[[], int]:
+    """OSQP's record of a SIGINT since its last solve began (``osqp_is_interrupted``, which
+    its algebra's extension module exports): set by its handler whenever the signal came,
+    where the status tells only of one that came while OSQP still looked. A function
+    returning 0 where the module does not export it."""
+    try:
+        record = ctypes.CDLL(solver.ext.__file__).osqp_is_interrupted
+    except (AttributeError, OSError):
+        return lambda: 0
+    record.restype = ctypes.c_int
+    record.argtypes = []
+    return record
+
+
 def _shifted(v: np.ndarray, stage_size: int) -> np.ndarray:
     """``v`` moved one stage earlier, its last stage repeated: the receding-horizon guess."""
     return np.concatenate((v[stage_size:], v[-stage_size:]))
-
-
-def _check_model(model: LinearL1Model) -> None:
-    """Raise ValueError for a model of inconsistent shapes or with negative weights or bounds."""
-    n, m = model.b.shape
-    expected = {"a": (n, n), "x0": (n,), "state_weights": (n,), "input_weights": (m,)}
-    expected["u_max"] = (m,)
-    for name, shape in expected.items():
-        if getattr(model, name).shape != shape:
-            raise ValueError(
-                f"model.{name} has shape {getattr(model, name).shape}, expected {shape} "
-                f"for b of shape {(n, m)}"
-            )
-    for name in ("state_weights", "input_weights", "u_max"):
-        if np.any(getattr(model, name) < 0):
-            raise ValueError(f"model.{name} must be non-negative")
 
 
 def _finite(model: LinearL1Model) -> bool:
@@ -294,6 +294,7 @@ class L1MPC:
         self._scale = np.empty(0)
         self._warm: tuple[np.ndarray, np.ndarray] | None = None
         self._rho0 = 0.0
+        self._interrupted: Callable[[], int] = lambda: 0
 
     def reset(self) -> None:
         """Drop the warm start: the next solve starts OSQP from zero and its initial rho."""
@@ -302,7 +303,7 @@ class L1MPC:
     def lp_matrices(self, model: LinearL1Model) -> LinearProgram:
         """The LP that :meth:`solve` hands OSQP for ``model``, in the original (unscaled)
         variables ``[u+_k, u-_k, p_{k+1}, q_{k+1}]`` stage by stage and ``linprog`` form."""
-        _check_model(model)
+        model.validate()
         n, m = model.b.shape
         layout = _Layout(n, m, self.settings.horizon, np.hstack((model.a, model.b)) != 0)
         ones = np.ones(layout.num_vars)
@@ -319,7 +320,7 @@ class L1MPC:
     def solve(self, model: LinearL1Model) -> MPCSolution:
         """Plan on ``model``: update the OSQP problem in place, warm-start it and solve."""
         start = time.perf_counter()
-        _check_model(model)
+        model.validate()
         if not _finite(model):
             return self._fallback(model, "non-finite model", 0, start)
         solver, layout = self._prepare(model)
@@ -355,12 +356,22 @@ class L1MPC:
         self, solver: osqp.OSQP, layout: _Layout, warm: tuple[np.ndarray, np.ndarray] | None
     ) -> SimpleNamespace:
         """One OSQP solve from the warm start ``(x, y)``; when it is None, from zero and with
-        the initial step size ``rho`` (adaptive rho carries it over from the last solve)."""
+        the initial step size ``rho`` (adaptive rho carries it over from the last solve).
+
+        OSQP installs a SIGINT handler of its own while it solves (even where SIGINT is
+        ignored), so Ctrl-C there only ends the solve, as ``interrupted``, or, in its last
+        steps and its polishing, after OSQP last looked, nothing at all; and Python never
+        sees it. The interrupt is raised here, from the status or from OSQP's own record of
+        it, so that it stops the program as anywhere else and an interrupted solve never
+        passes for a result (a failed one would be answered with the zero input)."""
         if warm is None:
             solver.update_settings(rho=self._rho0)
             warm = (np.zeros(layout.num_vars), np.zeros(layout.num_rows))
         solver.warm_start(x=warm[0], y=warm[1])
-        return solver.solve(raise_error=False)
+        result = solver.solve(raise_error=False)
+        if result.info.status_val == osqp.SolverStatus.OSQP_SIGINT or self._interrupted():
+            raise KeyboardInterrupt
+        return result
 
     def _prepare(self, model: LinearL1Model) -> tuple[osqp.OSQP, _Layout]:
         """The OSQP problem holding ``model``'s matrix and cost: set up, or updated in place
@@ -414,6 +425,7 @@ class L1MPC:
             verbose=False,
         )
         self._rho0 = self._solver.settings.rho
+        self._interrupted = _interrupt_record(self._solver)
 
     def _fallback(
         self, model: LinearL1Model, status: str, iterations: int, start: float
@@ -423,13 +435,35 @@ class L1MPC:
         return zero_input_solution(model, self.settings.horizon, status, iterations, start)
 
 
+class LPSolver(Protocol):
+    """What :class:`MPCPlanner` needs of a solver of the MPC LP: :class:`L1MPC` (OSQP) and
+    ``planners.l1_simplex.SimplexL1MPC`` (exact) are two, each constructed from
+    :class:`MPCSettings`."""
+
+    fallbacks: int
+
+    def solve(self, model: LinearL1Model) -> MPCSolution:
+        """The plan on ``model``, or the zero-input fallback."""
+        ...
+
+    def reset(self) -> None:
+        """Forget what is carried between solves (a warm start)."""
+        ...
+
+
 class MPCPlanner:
     """Certainty-equivalent MPC: plan on the problem's linear model at the belief mean and
-    apply the first input. It ignores the belief's covariance, so it never probes to learn."""
+    apply the first input. It ignores the belief's covariance, so it never probes to learn.
+    ``solver`` is the class of the LP solver, constructed with ``settings``."""
 
-    def __init__(self, problem: LinearisableProblem, settings: MPCSettings | None = None) -> None:
+    def __init__(
+        self,
+        problem: LinearisableProblem,
+        settings: MPCSettings | None = None,
+        solver: Callable[[MPCSettings | None], LPSolver] = L1MPC,
+    ) -> None:
         self.problem = problem
-        self.mpc = L1MPC(settings)
+        self.mpc = solver(settings)
 
     def act(
         self, belief: GaussianBelief, rng: np.random.Generator
@@ -446,5 +480,5 @@ class MPCPlanner:
         return solution.u0, info
 
     def reset(self) -> None:
-        """Drop the warm start carried between decisions."""
+        """Drop what the solver carries between decisions (OSQP's warm start)."""
         self.mpc.reset()

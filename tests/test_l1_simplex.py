@@ -1,5 +1,7 @@
 """The compiled simplex for the L1 MPC LP: HiGHS's optimum on random pushes (explosive ones,
-zero weights and infinite bounds included), a known answer, bounds, fallbacks."""
+zero weights and infinite bounds included), over horizons 4 to 24, both discretisations
+and both reward presets (every answer certified or reported as a failure), a known answer,
+bounds, fallbacks."""
 
 from __future__ import annotations
 
@@ -11,6 +13,7 @@ import pytest
 from scipy.optimize import linprog
 from test_mpc import double_integrator
 
+from dualctrl_sim.bench import MPC_CLASSES, MPC_HORIZONS, mpc_instances
 from dualctrl_sim.problem import BoxPushProblem
 from dualctrl_sim.scenario import Scenario
 from planners.base import LinearL1Model
@@ -97,6 +100,66 @@ def test_matches_highs_on_random_pushes():
     assert explosive >= 50 and zero_weights >= 30 and unbounded >= 20
     assert mpc.fallbacks == 0
     assert mpc.rebuilds == 0
+
+
+def compare_with_highs(count: int, seed: int, classes=MPC_CLASSES) -> dict:
+    """Solve ``count`` instances of ``mpc_instances``; every certified answer must be
+    HiGHS's optimum to 1e-7 and its dual bound must not exceed it. Returns the failures per
+    class, the worst relative difference and the number of instances per class."""
+    solvers = {h: SimplexL1MPC(MPCSettings(horizon=h)) for h in MPC_HORIZONS}
+    failures: dict = {}
+    sizes: dict = {}
+    worst = 0.0
+    for key, model in mpc_instances(count, seed, classes):
+        horizon = key[0]
+        mpc = solvers[horizon]
+        solution = mpc.solve(model)
+        reference = highs(model, horizon)
+        sizes[key] = sizes.get(key, 0) + 1
+        if not solution.solved:
+            assert solution.status == "duality gap too large (numerical failure)", key
+            failures[key] = failures.get(key, 0) + 1
+            continue
+        assert_consistent(model, solution)
+        scale = max(1.0, abs(reference))
+        difference = abs(solution.objective - reference) / scale
+        assert difference <= 1e-7, (key, solution.objective, reference)
+        assert mpc.last_info["dual_bound"] <= reference + 1e-9 * scale, key
+        worst = max(worst, difference)
+    assert sum(s.fallbacks for s in solvers.values()) == sum(failures.values())
+    return {"failures": failures, "worst": worst, "sizes": sizes}
+
+
+def test_explosive_long_horizons_are_exact_or_reported():
+    # Mass near its lower bound and a large friction make the Euler model explosive; over
+    # 20 and 24 steps its condensed LP spans some 14 orders of magnitude. The simplex used
+    # to certify plans far from HiGHS's optimum here (a roundoff allowance that grew with
+    # those magnitudes, added to the tolerance). Now every answer is HiGHS's optimum or a
+    # counted failure, where no plan in doubles came within the certificate's 1e-9 (of the
+    # 2000 instances below: 11 of 62 at horizon 24 with the code's weights, 1 of 62 with
+    # the paper's, 3 of 62 at horizon 20 with the code's, none with the paper's).
+    explosive = [c for c in MPC_CLASSES if c[0] >= 20 and c[1] and c[2] == "euler"]
+    result = compare_with_highs(80, seed=20, classes=explosive)
+    assert sum(result["failures"].values()) <= 8, result["failures"]
+
+
+def test_matches_highs_or_fails_across_classes():
+    # 8 instances of each of the 32 classes (horizon x low mass or not x discretisation x
+    # reward preset); the 2000 instances below are a slow test.
+    result = compare_with_highs(256, seed=0)
+    assert all(key[0] >= 20 and key[1] for key in result["failures"]), result["failures"]
+    assert sum(result["failures"].values()) <= 3, result["failures"]
+
+
+@pytest.mark.slow  # about 20 s: run by .ci/run after the default suite
+def test_matches_highs_or_fails_on_2000_instances():
+    # As scripts/simplex_benchmark.py --highs 2000 prints: 15 failures (0.75%), all at
+    # horizons 20 and 24 with low mass under Euler; certified answers within 2e-9 of
+    # HiGHS's optimum (HiGHS's own accuracy).
+    result = compare_with_highs(2000, seed=0)
+    assert all(key[0] >= 20 and key[1] for key in result["failures"]), result["failures"]
+    assert sum(result["failures"].values()) <= 20, result["failures"]
+    assert set(result["sizes"]) == set(MPC_CLASSES)
 
 
 def test_degenerate_instances():
