@@ -85,12 +85,17 @@ def _ukf_case(scenario: Scenario, rng: np.random.Generator):
     return GaussianBelief(mean, cov), u, z
 
 
-def run_benchmarks(scenario: Scenario | None = None, quick: bool = False) -> dict[str, float]:
+def run_benchmarks(
+    scenario: Scenario | None = None,
+    quick: bool = False,
+    say: Callable[[str], object] = lambda message: None,
+) -> dict[str, float]:
     """Run every benchmark; a flat dict of medians (``_us``: microseconds, ``_ms``:
     milliseconds), ratios, iteration and node counts and the MCTS search's peak memory
     (``_mb``), named by what they measure. The MPC solves models at 64 perturbed estimates
     in turn with each solver (``mpc_simplex_*``, ``mpc_osqp_*``; OSQP warm-started from
-    the previous one's solution); ``mpc_solve_us`` is the scenario's ``mpc_solver``'s."""
+    the previous one's solution); ``mpc_solve_us`` is the scenario's ``mpc_solver``'s.
+    ``say`` is told what is being measured as each part starts (a progress line)."""
     from dualctrl_sim.problem import BoxPushProblem
     from planners.l1_simplex import SimplexL1MPC
     from planners.mpc import L1MPC, MPCSettings
@@ -99,6 +104,7 @@ def run_benchmarks(scenario: Scenario | None = None, quick: bool = False) -> dic
     rng = np.random.default_rng(0)
     reps = 300 if quick else 3000
     belief, u, z = _ukf_case(scenario, rng)
+    say("the UKF step, compiled and filterpy's")
     fast = scenario.make_ukf(backend="fast")
     reference = scenario.make_ukf(backend="filterpy")
     # Interleave rounds so drifting machine load hits both sides alike.
@@ -112,24 +118,33 @@ def run_benchmarks(scenario: Scenario | None = None, quick: bool = False) -> dic
     estimates = [belief.mean + rng.normal(0, 0.05, 11) for _ in range(64)]
     models = [problem.linear_model(e) for e in estimates]
     mpc: dict[str, float] = {}
+    say("the MPC solve, the exact simplex and OSQP")
     for name, solver in (("simplex", SimplexL1MPC), ("osqp", L1MPC)):
         mpc |= _mpc_benchmark(name, solver(MPCSettings(horizon=scenario.mpc_horizon)), models,
                               reps if name == "simplex" else reps // 3)  # fmt: skip
     mpc["mpc_solve_us"] = mpc[f"mpc_{scenario.mpc_solver}_us"]
 
     xi = belief.mean
+    say("f and h, compiled and plain Python")
+    model = {
+        "f_compiled_us": median_us(lambda: f_compiled(xi, u, scenario.dt), reps),
+        "h_compiled_us": median_us(lambda: h_compiled(xi, u), reps),
+        "f_reference_us": median_us(lambda: f_reference(xi, u, scenario.dt), reps),
+        "h_reference_us": median_us(lambda: h_reference(xi, u), reps),
+    }
+    say("decisions of mcts, qmdp, mcts with the MPC leaf and rollout (each compiles first, "
+        "10-30 s)")  # fmt: skip
+    trees = tree_benchmarks(scenario, quick)
+    say("a MuJoCo control step and video rendering")
     return (
-        tree_benchmarks(scenario, quick)
+        trees
         | world_benchmarks(scenario, quick)
         | mpc
+        | model
         | {
             "ukf_fast_us": ukf_fast,
             "ukf_filterpy_us": ukf_ref,
             "ukf_speedup": ukf_ref / ukf_fast,
-            "f_compiled_us": median_us(lambda: f_compiled(xi, u, scenario.dt), reps),
-            "h_compiled_us": median_us(lambda: h_compiled(xi, u), reps),
-            "f_reference_us": median_us(lambda: f_reference(xi, u, scenario.dt), reps),
-            "h_reference_us": median_us(lambda: h_reference(xi, u), reps),
         }
     )
 
@@ -153,10 +168,11 @@ def _mpc_benchmark(
 
 
 def tree_benchmarks(scenario: Scenario, quick: bool = False) -> dict[str, float]:
-    """Median wall time of one MCTS and one QMDP decision at the scenario's tree settings
-    (the paper's by default), over the beliefs of the first steps of an MPC episode (the
-    search is compiled before the clock starts), and the peak memory one MCTS search
-    allocates (its tree and temporaries, by ``tracemalloc``)."""
+    """Median wall time of one decision of MCTS and QMDP at the scenario's tree settings
+    (the paper's by default), of MCTS with the MPC leaf value (``mcts_mpcleaf``, at the same
+    iterations) and of the rollout planner at its settings, over the beliefs of the first
+    steps of an MPC episode (each planner compiled before the clock starts), and the peak
+    memory one MCTS search allocates (its tree and temporaries, by ``tracemalloc``)."""
     from dualctrl_sim.episode import episode_streams, run_episode
     from dualctrl_sim.policies import build_policy
 
@@ -165,8 +181,14 @@ def tree_benchmarks(scenario: Scenario, quick: bool = False) -> dict[str, float]
     pairs = zip(history.belief_mean, history.belief_cov, strict=True)
     beliefs = [GaussianBelief(m, c) for m, c in pairs]
     out: dict[str, float] = {}
-    for kind in ("mcts", "qmdp"):
-        planner = build_policy(kind, scenario).planner
+    variants = {  # key -> (planner, scenario)
+        "mcts": ("mcts", scenario),
+        "qmdp": ("qmdp", scenario),
+        "mcts_mpcleaf": ("mcts", scenario.replace(tree_leaf_value="mpc")),
+        "rollout": ("rollout", scenario),
+    }
+    for kind, (name, setting) in variants.items():
+        planner = build_policy(name, setting).planner
         rng = episode_streams(scenario.seed, 0)["planner"]
         planner.act(beliefs[0], rng)  # compiles the search
         times = []

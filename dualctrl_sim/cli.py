@@ -456,7 +456,9 @@ def _bench(args: argparse.Namespace) -> None:
 
     if args.json is not None:
         _check_output_file(args.json, "--json")
-    results = run_benchmarks(quick=args.quick)
+    results = run_benchmarks(
+        quick=args.quick, say=lambda what: print(f"bench: {what} ...", file=sys.stderr, flush=True)
+    )
     width = max(map(len, results))
     for key, value in results.items():
         print(f"{key:<{width}}  {value:10.2f}")

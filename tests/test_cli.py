@@ -87,8 +87,11 @@ def test_bench_json(tmp_path):
     assert p.returncode == 0, p.stderr
     data = json.loads(out.read_text())
     keys = ("ukf_fast_us", "ukf_filterpy_us", "ukf_speedup", "mpc_solve_us", "mpc_osqp_us")
-    for key in (*keys, "mcts_decision_ms", "qmdp_decision_ms", "mcts_search_peak_mb"):
+    planners = ("mcts_decision_ms", "qmdp_decision_ms", "mcts_mpcleaf_decision_ms",
+                "rollout_decision_ms", "mcts_search_peak_mb")  # fmt: skip
+    for key in (*keys, *planners):
         assert data[key] > 0
+    assert "bench: the UKF step" in p.stderr  # it says what it measures as it goes
     # Both MPC solvers; the baselines' default, the simplex, is mpc_solve_us.
     assert data["mpc_solve_us"] == data["mpc_simplex_us"]
     assert data["mpc_simplex_fallbacks"] == 0
