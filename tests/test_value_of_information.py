@@ -143,3 +143,26 @@ def test_a_sweep_with_a_variant_reports_the_share_each_planner_recovers(report):
         assert int(row["wins"]) == sum(x > 0 for x in d)
         has_param_share = planner != "mpc-param-oracle"
         assert math.isfinite(float(row["param_share"] or "nan")) == has_param_share
+
+
+def test_the_rollout_planners_candidates_and_scores_are_in_its_recording(tmp_path):
+    from rerun.chunk import RrdReader
+
+    from dualctrl_sim.episode import run_episode
+    from dualctrl_sim.record import write_recording
+
+    s = Scenario(steps=3, rollout_samples=2, rollout_horizon=3)
+    result = run_episode(s, build_policy("rollout", s))
+    path = write_recording(result, tmp_path / "rollout.rrd")
+    values = {}
+    for chunk in RrdReader(path).stream():
+        if chunk.entity_path in ("/tree/root_n", "/tree/root_q"):
+            batch = chunk.to_record_batch()
+            values.setdefault(chunk.entity_path, []).extend(
+                batch.column("BarChart:values").to_pylist()
+            )
+    assert len(values["/tree/root_n"]) == 3  # one bar chart per decision
+    first = values["/tree/root_n"][0][0]["buffer"]
+    assert first == [2.0] * s.rollout_candidates  # each candidate's rollouts
+    scores = values["/tree/root_q"][0][0]["buffer"]
+    np.testing.assert_allclose(scores, result.planner_info[0]["tree"].root_q)
