@@ -87,7 +87,9 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument(
         "--planner",
         default="mpc",
-        help="mcts, qmdp, rollout, mpc, mpc-oracle, mpc-cautious, or package.module:ClassName",
+        help="mcts, qmdp, rollout, mpc, mpc-oracle, mpc-cautious, package.module:ClassName (a "
+        "planner), sb3:PATH.zip (a Stable-Baselines3 model) or package.module:function (a "
+        "callable observation -> input)",
     )
     _add_world_options(run)
     run.add_argument(

@@ -17,7 +17,7 @@ from dualctrl_sim.policies import PolicySetup
 from dualctrl_sim.results import EpisodeResult
 from dualctrl_sim.scenario import Scenario
 from dualctrl_sim.truth import Truth, make_truth
-from planners.base import GaussianBelief, Planner, TreePlanner
+from planners.base import GaussianBelief, ObservingPlanner, Planner, TreePlanner
 
 STREAMS = ("initial", "truth", "planner")
 
@@ -41,7 +41,8 @@ def run_episode(
 
     ``tree_steps``: the steps at which a tree planner (a ``planners.base.TreePlanner``) is
     asked for its whole tree, for the recording; ``progress(1)`` is called after each step
-    (e.g. a progress bar's ``update``)."""
+    (e.g. a progress bar's ``update``). A planner that observes (a
+    ``planners.base.ObservingPlanner``) is shown each step's observation."""
     rngs = episode_streams(scenario.seed, episode)
     world = make_truth(scenario)
     estimator = scenario.make_ukf(noise_factor=policy.filter_noise_factor)
@@ -56,6 +57,7 @@ def run_episode(
         seen = _seen(policy, belief, world)
         decision = decide(policy.planner, policy.name, seen, rngs["planner"], t, scenario.u_bound)
         observation = world.step(decision.u)
+        _show(policy.planner, observation)
         filtered = estimator.step(belief, decision.u, observation)
         belief = filtered.belief
         log.record(decision, observation, filtered, world.state())
@@ -69,6 +71,12 @@ def _seen(policy: PolicySetup, belief: GaussianBelief, world: Truth) -> Gaussian
     if policy.observes_truth:
         return GaussianBelief(world.state(), np.zeros((N_HYPER, N_HYPER)))
     return belief
+
+
+def _show(planner: Planner, observation: np.ndarray) -> None:
+    """Hand an observing planner the step's observation."""
+    if isinstance(planner, ObservingPlanner):
+        planner.observe(observation)
 
 
 def _request_tree(planner: Planner, wanted: bool) -> None:

@@ -9,6 +9,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from dualctrl_sim.external_policies import outside_planner
 from dualctrl_sim.model import N_INPUT, N_STATE
 from dualctrl_sim.problem import BoxPushProblem
 from dualctrl_sim.scenario import ConfigError, Scenario
@@ -152,10 +153,15 @@ POLICIES: dict[str, Callable[[BoxPushProblem], PolicySetup]] = {
 def build_policy(name: str, scenario: Scenario) -> PolicySetup:
     """The policy called ``name``: a built-in one, or ``package.module:ClassName`` — a class
     implementing ``planners.base.Planner``, constructed as ``ClassName(problem)`` with the
-    scenario's ``BoxPushProblem`` (which also carries ``problem.scenario``)."""
+    scenario's ``BoxPushProblem`` (which also carries ``problem.scenario``); or a policy
+    from outside (``dualctrl_sim.external_policies``: ``sb3:PATH.zip``, or
+    ``package.module:function`` for a callable that is not a class)."""
     problem = BoxPushProblem(scenario)
     if name in POLICIES:
         return POLICIES[name](problem)
+    outside = outside_planner(name, scenario)  # sb3:PATH.zip, package.module:function
+    if outside is not None:
+        return PolicySetup(name, outside)
     cls = user_planner_class(name)
     try:
         planner = cls(problem)

@@ -132,3 +132,14 @@ class TreePlanner(Planner, Protocol):
     then fills ``TreeStatistics.tree`` in that decision's ``info["tree"]``."""
 
     export_tree: bool
+
+
+@runtime_checkable
+class ObservingPlanner(Planner, Protocol):
+    """A planner that also sees the raw observations (a policy trained on them, say): the
+    episode hands it each step's observation with ``observe``, after the step and before
+    the next ``act``; ``reset`` means that none has been seen yet."""
+
+    def observe(self, observation: np.ndarray) -> None:
+        """The observation the last input produced."""
+        ...

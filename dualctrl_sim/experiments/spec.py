@@ -222,8 +222,9 @@ def read_integer(table: dict[str, Any], key: str, minimum: int, section: str = "
 
 
 def read_planners(value: Any, section: str = "sweep") -> tuple[str, ...]:
-    """The planner names of ``[section] planners``: known names or package.module:Class
-    (whose class must import now)."""
+    """The planner names of ``[section] planners``: known names, package.module:Class (whose
+    class must import now) or outside policies (``external_policies``: loaded now)."""
+    from dualctrl_sim.external_policies import is_outside_policy
     from dualctrl_sim.policies import POLICIES, user_planner_class
 
     if not isinstance(value, list) or not value or not all(isinstance(v, str) for v in value):
@@ -235,7 +236,8 @@ def read_planners(value: Any, section: str = "sweep") -> tuple[str, ...]:
     for name in value:
         if name not in POLICIES:
             try:
-                user_planner_class(name)
+                if not is_outside_policy(name):
+                    user_planner_class(name)
             except ConfigError as exc:
                 raise ConfigError(f"[{section}] planners: {exc}") from None
     return tuple(value)
