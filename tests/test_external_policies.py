@@ -1,6 +1,13 @@
 """Policies from outside the benchmark as planners (``dualctrl_sim.external_policies``):
 a callable ``observation -> input`` sees exactly the env's observations, and runs from the
-command line and sweep specs; a missing model is one clear error."""
+command line and sweep specs; a missing model is one clear error; and (slow) a PPO model
+from scripts/train_ppo.py acts in the benchmark as on the env, in run, sweep and stress."""
+
+import json
+import pickle
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -10,9 +17,13 @@ from dualctrl_sim.domains import ConfigError
 from dualctrl_sim.env import BeliefObservation, BoxPushEnv
 from dualctrl_sim.episode import run_episode
 from dualctrl_sim.experiments.spec import load_spec
+from dualctrl_sim.experiments.store import ResultsStore
+from dualctrl_sim.external_policies import normaliser_path
 from dualctrl_sim.observation import view_names
 from dualctrl_sim.policies import build_policy
 from dualctrl_sim.scenario import Scenario
+
+ROOT = Path(__file__).parents[1]
 
 
 def test_a_policy_as_planner_sees_the_env_observations():
@@ -52,3 +63,67 @@ def test_outside_policies_in_the_cli_and_in_specs(tmp_path):
         else:
             with pytest.raises(ConfigError, match=error):
                 load_spec(spec)
+
+
+@pytest.mark.slow
+def test_a_ppo_model_from_the_training_script_is_a_planner_everywhere(tmp_path):
+    """scripts/train_ppo.py for a few hundred steps; its model as ``sb3:PATH`` acts in the
+    benchmark as it acts on the env (normalised observations, deterministic), and runs in
+    ``dualctrl run``, ``sweep`` and ``stress``."""
+    sb3 = pytest.importorskip("stable_baselines3")
+    model = tmp_path / "ppo.zip"
+    train = subprocess.run(
+        [sys.executable, ROOT / "scripts" / "train_ppo.py", "--timesteps", "512", "--n-envs",
+         "2", "--n-steps", "128", "--batch-size", "64", "--seed", "1", "--out", model,
+         "--no-progress"],
+        capture_output=True, text=True, timeout=600,
+    )  # fmt: skip
+    assert train.returncode == 0, train.stderr
+    assert model.is_file() and normaliser_path(model).is_file()
+    assert json.loads(model.with_suffix(".json").read_text())["timesteps"] == 512
+    name = f"sb3:{model}"
+
+    scenario = Scenario(seed=5, steps=20)
+    result = run_episode(scenario, build_policy(name, scenario))
+    ppo = sb3.PPO.load(model, device="cpu")
+    with normaliser_path(model).open("rb") as fh:
+        normaliser = pickle.load(fh)
+    env = BeliefObservation(BoxPushEnv(steps=20))
+    observation, _ = env.reset(seed=5)
+    rewards = []
+    for _ in range(20):
+        action, _ = ppo.predict(normaliser.normalize_obs(observation), deterministic=True)
+        observation, reward, *_ = env.step(action)
+        rewards.append(reward)
+    np.testing.assert_array_equal(result.reward, rewards)
+    assert np.all(result.decision_time_s > 0)
+
+    for bad, error in (
+        (Scenario(sensors="pose"), r"observes shape \(31,\).* 3 numbers .* or 25"),
+        (f"sb3:SAC:{model}", "cannot load .* as SAC"),
+        (f"sb3:Nope:{model}", "no algorithm 'Nope'"),
+    ):
+        planner, s = (name, bad) if isinstance(bad, Scenario) else (bad, scenario)
+        with pytest.raises(ConfigError, match=error):
+            build_policy(planner, s)
+
+    run = dualctrl("run", "--planner", name, "--steps", "5", "--out", tmp_path / "run")
+    assert run.returncode == 0, run.stderr
+    sweep = tmp_path / "sweep.toml"
+    sweep.write_text(
+        f'[sweep]\nname = "ppo"\nseed = 1\ntrials = 2\nplanners = ["mpc", "{name}"]\n'
+        "shared_worlds = true\n[scenario]\nsteps = 5\n"
+    )
+    p = dualctrl("sweep", sweep, "--db", tmp_path / "sweep.sqlite", "--workers", "1", "--quiet")
+    assert p.returncode == 0, p.stderr
+    stress = tmp_path / "stress.toml"
+    stress.write_text(
+        f'[stress]\nname = "ppo"\nseed = 1\ntrials = 1\nplanners = ["{name}"]\n'
+        'knobs = ["actuator_lag"]\nseverities = ["mild"]\n[scenario]\nsteps = 5\n'
+    )
+    p = dualctrl("stress", stress, "--db", tmp_path / "stress.sqlite", "--workers", "1")
+    assert p.returncode == 0, p.stderr
+    assert "2 episodes, 0 already stored, 2 run and stored" in p.stdout
+    with ResultsStore(tmp_path / "sweep.sqlite") as store:
+        rows = [r for r in store.episodes() if r["planner"] == name]
+    assert len(rows) == 2 and all(r["status"] == "ok" and r["decision_ms_max"] > 0 for r in rows)
