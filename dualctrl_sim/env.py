@@ -45,6 +45,7 @@ from dualctrl_sim.observation import (
     channel_names,
     measurement_view,
     no_measurement,
+    view_names,
     view_space,
 )
 from dualctrl_sim.scenario import FIELDS, ConfigError, Scenario, build_scenario, load_toml
@@ -86,7 +87,8 @@ class BoxPushEnv(gymnasium.Env[np.ndarray, np.ndarray]):
 
     ``config``: a TOML scenario file; ``settings``: scenario fields (``truth``, ``steps``,
     ``sensors``, ...), ``reward_preset`` or knobs by name (``actuator_lag=0.05``), over it.
-    ``width``, ``height``, ``camera``: the rendered frames."""
+    ``width``, ``height``, ``camera``: the rendered frames. ``observation_names`` names the
+    observation's entries; ``prior`` is the filter's initial belief of the episode."""
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 10}
 
@@ -109,6 +111,7 @@ class BoxPushEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         self._render_options = RenderOptions(width, height, camera=camera)
         self._renderer: Any = None  # a render.draw.FrameRenderer, made at the first frame
         self.observation_space = view_space(scenario, "measurement")
+        self.observation_names = view_names(scenario, "measurement")
         self.action_space = gymnasium.spaces.Box(
             -scenario.u_max, scenario.u_max, (N_INPUT,), dtype=np.float64
         )
@@ -117,7 +120,6 @@ class BoxPushEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         self._input_w = scenario.reward_weights.input_vector()
         self._channels = channel_names(scenario)
         self._seed, self._next_episode = scenario.seed, 0
-        self._episode = 0
         self._t = 0
         self._over = True  # no episode yet
         self._xi = np.zeros(0)
@@ -137,7 +139,7 @@ class BoxPushEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         if seed is not None:
             self._seed, self._next_episode = seed, 0
         episode = self._episode_option(options or {})
-        self._episode, self._next_episode = episode, episode + 1
+        self._next_episode = episode + 1
         rngs = episode_streams(self._seed, episode)
         initial = self.scenario.draw_initial_hyperstate(rngs["initial"])
         self.prior = self.scenario.initial_belief(initial, rngs["initial"])
@@ -187,6 +189,8 @@ class BoxPushEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         video's ghost box, estimated contact point and 95% position ellipse)."""
         from dualctrl_sim.render import ellipse_axes
 
+        if self._xi.size == 0:
+            raise RuntimeError(f"{ENV_ID}: no state to draw before the first reset()")
         if self._renderer is None:
             from dualctrl_sim.render import gl_backend
             from dualctrl_sim.render.draw import FrameRenderer, prepare_scene
@@ -229,7 +233,8 @@ class BeliefObservation(gymnasium.Wrapper, gymnasium.utils.RecordConstructorArgs
     prior the env drew at reset, updated with each step's applied input and measurement,
     and appends the belief to the observation (the ``belief`` view: measurement, mean,
     standard deviations). ``belief`` is the current belief, what a planner would decide on;
-    when the world goes unstable it is left as it was. Rendering draws it over the truth."""
+    when the world goes unstable it is left as it was. Rendering draws it over the truth.
+    ``observation_names``: ``cx ... alpha, mean_px ... mean_rby, std_px ... std_rby``."""
 
     def __init__(self, env: gymnasium.Env) -> None:
         gymnasium.utils.RecordConstructorArgs.__init__(self)  # so that its spec remakes it
@@ -240,6 +245,7 @@ class BeliefObservation(gymnasium.Wrapper, gymnasium.utils.RecordConstructorArgs
         self._base = base
         self._filter = base.scenario.make_ukf()
         self.observation_space = view_space(base.scenario, "belief")
+        self.observation_names = view_names(base.scenario, "belief")
         self.belief: GaussianBelief | None = None
 
     def reset(

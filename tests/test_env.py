@@ -139,7 +139,9 @@ def test_settings_a_config_file_and_knobs_set_the_scenario(tmp_path):
     assert env.observation_space.shape == (3,)
     assert BeliefObservation(env).observation_space.shape == (25,)
     observation, info = env.reset(seed=0)
-    assert info["channels"] == ("cx", "cy", "ptheta") and observation.shape == (3,)
+    assert info["channels"] == env.observation_names == ("cx", "cy", "ptheta")
+    assert observation.shape == (3,)
+    assert BeliefObservation(env).observation_names[3:5] == ("mean_px", "mean_py")
 
 
 @pytest.mark.parametrize(

@@ -5,6 +5,7 @@ from scripts/train_ppo.py acts in the benchmark as on the env, in run, sweep and
 
 import json
 import pickle
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -19,7 +20,6 @@ from dualctrl_sim.episode import run_episode
 from dualctrl_sim.experiments.spec import load_spec
 from dualctrl_sim.experiments.store import ResultsStore
 from dualctrl_sim.external_policies import normaliser_path
-from dualctrl_sim.observation import view_names
 from dualctrl_sim.policies import build_policy
 from dualctrl_sim.scenario import Scenario
 
@@ -44,10 +44,10 @@ def test_a_policy_as_planner_sees_the_env_observations():
     np.testing.assert_array_equal(result.reward, rewards)
     assert np.all(result.decision_time_s > 0)
     np.testing.assert_array_equal(observations[0][:9], np.zeros(9))  # no measurement yet
-    assert len(view_names(scenario, "belief")) == observations[0].size
+    assert len(env.observation_names) == observations[0].size
 
 
-def test_outside_policies_in_the_cli_and_in_specs(tmp_path):
+def test_outside_policies_in_the_cli_and_in_specs(tmp_path, monkeypatch):
     p = dualctrl("run", "--planner", "user_policy:push_to_goal", "--steps", "5", "--out", tmp_path)
     assert p.returncode == 0, p.stderr
     assert "planner user_policy:push_to_goal" in p.stdout
@@ -63,10 +63,13 @@ def test_outside_policies_in_the_cli_and_in_specs(tmp_path):
         else:
             with pytest.raises(ConfigError, match=error):
                 load_spec(spec)
+    monkeypatch.chdir(tmp_path)  # no model here: the evaluation spec says only that
+    with pytest.raises(ConfigError, match=r"planner sb3: no model file runs/ppo/ppo\.zip$"):
+        load_spec(ROOT / "configs" / "ppo_eval.toml")
 
 
 @pytest.mark.slow
-def test_a_ppo_model_from_the_training_script_is_a_planner_everywhere(tmp_path):
+def test_a_ppo_model_from_the_training_script_is_a_planner_everywhere(tmp_path, monkeypatch):
     """scripts/train_ppo.py for a few hundred steps; its model as ``sb3:PATH`` acts in the
     benchmark as it acts on the env (normalised observations, deterministic), and runs in
     ``dualctrl run``, ``sweep`` and ``stress``."""
@@ -127,3 +130,10 @@ def test_a_ppo_model_from_the_training_script_is_a_planner_everywhere(tmp_path):
     with ResultsStore(tmp_path / "sweep.sqlite") as store:
         rows = [r for r in store.episodes() if r["planner"] == name]
     assert len(rows) == 2 and all(r["status"] == "ok" and r["decision_ms_max"] > 0 for r in rows)
+
+    (tmp_path / "runs" / "ppo").mkdir(parents=True)  # where configs/ppo_eval.toml looks
+    for path in (model, normaliser_path(model)):
+        shutil.copy(path, tmp_path / "runs" / "ppo" / path.name)
+    monkeypatch.chdir(tmp_path)
+    spec = load_spec(ROOT / "configs" / "ppo_eval.toml")
+    assert (spec.trials, len(spec.planners), spec.shared_worlds) == (100, 4, True)
