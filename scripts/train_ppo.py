@@ -7,7 +7,7 @@ deviations) and earns the benchmark's reward, at the paper's default condition u
 training; its observation statistics are saved beside the model, and the ``sb3:`` planner
 applies them, so the model runs in the benchmark as it ran here:
 
-    .venv/bin/python scripts/train_ppo.py --timesteps 2000000 --seed 0 --out runs/ppo/ppo.zip
+    .venv/bin/python scripts/train_ppo.py --timesteps 5000000 --seed 0 --out runs/ppo/ppo.zip
     .venv/bin/dualctrl run --planner sb3:runs/ppo/ppo.zip --seed 3
     .venv/bin/dualctrl sweep configs/ppo_eval.toml --db runs/ppo_eval.sqlite --workers 2
 
@@ -49,7 +49,7 @@ class Config:
     ``n_steps`` (2048 transitions per update from ``n_envs`` envs) and the batch size."""
 
     out: Path = Path("runs/ppo/ppo.zip")
-    timesteps: int = 2_000_000
+    timesteps: int = 5_000_000  # about 45-55 min at 1,500-1,950 steps/s (2 cores)
     seed: int = 0
     config: Path | None = None  # a scenario TOML; default: the paper's default condition
     n_envs: int = 8
