@@ -16,7 +16,7 @@ from dualctrl_sim.policies import PolicySetup
 from dualctrl_sim.results import EpisodeResult
 from dualctrl_sim.scenario import Scenario
 from dualctrl_sim.truth import make_truth
-from planners.base import Planner, TreePlanner
+from planners.base import ObservingPlanner, Planner, TreePlanner
 
 STREAMS = ("initial", "truth", "planner")
 
@@ -40,7 +40,9 @@ def run_episode(
 
     ``tree_steps``: the steps at which a tree planner (a ``planners.base.TreePlanner``) is
     asked for its whole tree, for the recording; ``progress(1)`` is called after each step
-    (e.g. a progress bar's ``update``). Ctrl-C is KeyboardInterrupt, also where it came while
+    (e.g. a progress bar's ``update``). A planner that observes (a
+    ``planners.base.ObservingPlanner``) is shown each step's observation. Ctrl-C is
+    KeyboardInterrupt, also where it came while
     a compiled kernel was calling back into Python (numba does, to build some objects), which
     turns it into a SystemError."""
     try:
@@ -73,12 +75,19 @@ def _run_episode(
         seen = policy.seen(belief, world.state())
         decision = decide(policy.planner, policy.name, seen, rngs["planner"], t, scenario.u_bound)
         observation = world.step(decision.u)
+        _show(policy.planner, observation)
         filtered = estimator.step(belief, decision.u, observation)
         belief = filtered.belief
         log.record(decision, observation, filtered, world.state())
         if progress is not None:
             progress(1)
     return log.result()
+
+
+def _show(planner: Planner, observation: np.ndarray) -> None:
+    """Hand an observing planner the step's observation."""
+    if isinstance(planner, ObservingPlanner):
+        planner.observe(observation)
 
 
 def _request_tree(planner: Planner, wanted: bool) -> None:

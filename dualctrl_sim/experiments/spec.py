@@ -262,8 +262,9 @@ def read_planners(
     value: Any, section: str = "sweep", variants: tuple[Variant, ...] = ()
 ) -> tuple[str, ...]:
     """The planner names of ``[section] planners``: known names, package.module:Class (whose
-    class must import now) or the names of the spec's ``variants``, each of which must be
-    listed."""
+    class must import now), outside policies (``external_policies``: loaded now) or the
+    names of the spec's ``variants``, each of which must be listed."""
+    from dualctrl_sim.external_policies import is_outside_policy
     from dualctrl_sim.policies import POLICIES, user_planner_class
 
     if not isinstance(value, list) or not value or not all(isinstance(v, str) for v in value):
@@ -279,7 +280,8 @@ def read_planners(
     for name in value:
         if name not in POLICIES and name not in named:
             try:
-                user_planner_class(name)
+                if not is_outside_policy(name):
+                    user_planner_class(name)
             except ConfigError as exc:
                 raise ConfigError(f"[{section}] planners: {exc}") from None
     return tuple(value)
