@@ -38,7 +38,9 @@ def run_sweep(
     store.register(spec)
     tasks = spec.tasks()
     done = store.done(spec.spec_hash)
-    missing = [t for t in tasks if t.key[1:] not in done]
+    # Trial by trial across the conditions, so that a sweep stopped early holds every
+    # condition at nearly the same number of trials (the order changes no result).
+    missing = sorted((t for t in tasks if t.key[1:] not in done), key=lambda t: t.trial)
     outcome = SweepOutcome(total=len(tasks), already=len(tasks) - len(missing))
     if not missing:
         return outcome
