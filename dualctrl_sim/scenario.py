@@ -42,6 +42,7 @@ from planners.tree_search import (
     PAPER_ITERATIONS,
     PAPER_K_ACTION,
     PAPER_K_STATE,
+    ROOT_CHOICES,
     SearchSettings,
 )
 
@@ -273,6 +274,12 @@ class Scenario:
         "spread of the node's Q values (the same search at any reward scale)",
         option="exploration_scale", group="tree",
     )  # fmt: skip
+    tree_root_choice: str = setting(
+        "q", Choice(ROOT_CHOICES),
+        "the action a search returns: the root's of highest Q (the paper, MCTS.jl) or the "
+        "most visited (ties to the higher Q)",
+        option="root_choice", group="tree",
+    )  # fmt: skip
     tree_leaf_value: str = setting(
         "immediate", Choice(LEAF_VALUES),
         "a new leaf's value: R(b, 0) / (1 - discount) (the paper), a random rollout to the "
@@ -391,6 +398,7 @@ class Scenario:
             discount=self.tree_discount,
             time_budget_ms=self.tree_time_budget_ms,
             exploration_scale=self.tree_exploration_scale,
+            root_choice=self.tree_root_choice,
         )
 
     def rollout_settings(self) -> RolloutSettings:

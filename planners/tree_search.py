@@ -56,6 +56,7 @@ PAPER_ALPHA = 1.0 / 30.0
 PAPER_K_ACTION = widening_constant(22, PAPER_ITERATIONS, PAPER_ALPHA)
 PAPER_K_STATE = widening_constant(5, PAPER_ITERATIONS, PAPER_ALPHA)
 EXPLORATION_SCALES = ("absolute", "q-range")
+ROOT_CHOICES = ("q", "visits")
 CHUNK = 64  # iterations per compiled call; the time budget is checked between calls
 
 
@@ -71,7 +72,10 @@ class SearchSettings:
     the mean with the problem's deterministic model. ``exploration_scale`` says what the
     exploration constant multiplies: ``"absolute"`` (MCTS.jl, the paper: ``c`` in units of
     reward) or ``"q-range"`` (``c`` times the spread of the Q values tried at the node, so
-    that the search means the same at any reward scale)."""
+    that the search means the same at any reward scale). ``root_choice`` is the action the
+    search returns: the root's of highest Q (``"q"``, MCTS.jl) or the most visited one
+    (``"visits"``, ties to the higher Q: less swayed by a rarely tried action's lucky
+    value)."""
 
     iterations: int = PAPER_ITERATIONS
     depth: int = 12
@@ -84,8 +88,13 @@ class SearchSettings:
     time_budget_ms: float = math.inf
     belief_levels: int | None = None
     exploration_scale: str = "absolute"
+    root_choice: str = "q"
 
     def __post_init__(self) -> None:
+        if self.root_choice not in ROOT_CHOICES:
+            raise ValueError(
+                f"root_choice: must be one of {list(ROOT_CHOICES)}, got {self.root_choice!r}"
+            )
         if self.exploration_scale not in EXPLORATION_SCALES:
             raise ValueError(
                 f"exploration_scale: must be one of {list(EXPLORATION_SCALES)}, "
@@ -417,11 +426,15 @@ class TreeSearch:
     def _choice(
         self, tree: _Tree, iterations: int, elapsed: float, export_tree: bool
     ) -> tuple[np.ndarray, TreeStatistics]:
-        """The root action of highest Q (the first added among equals) and the statistics."""
+        """The root action the settings' ``root_choice`` picks (the first added among
+        equals) and the statistics."""
         children = _children(tree, 0)
         root_q = tree.a_q[children]
         if children.size:
-            chosen = int(np.argmax(root_q))
+            if self.settings.root_choice == "visits":  # most visited, then highest Q
+                chosen = int(np.lexsort((-root_q, -tree.a_n[children]))[0])
+            else:
+                chosen = int(np.argmax(root_q))
             u = tree.a_u[children[chosen]].copy()
         else:
             chosen = -1

@@ -159,3 +159,24 @@ def test_rollout_decisions_are_reproducible_and_report_their_candidates():
 def test_rollout_settings_are_validated(kwargs):
     with pytest.raises(ValueError):
         RolloutSettings(**kwargs)
+
+
+def test_the_search_can_return_the_most_visited_root_action():
+    model = drift_to_zero(sigma=0.5)
+    belief = GaussianBelief(np.array([2.0]), np.eye(1))
+    chosen = {}
+    for root_choice in ("q", "visits"):
+        settings = SearchSettings(iterations=200, depth=4, exploration=1.0, discount=0.9,
+                                  exploration_scale="q-range", root_choice=root_choice)  # fmt: skip
+        planner = TreeSearchPlanner(model, uniform_actions(), immediate_reward_value(model, 0.9),
+                                    settings)  # fmt: skip
+        u, info = planner.act(belief, np.random.default_rng(4))
+        stats = info["tree"]
+        chosen[root_choice] = stats.chosen
+        np.testing.assert_array_equal(u, stats.root_actions[stats.chosen])
+    stats_n, stats_q = stats.root_n, stats.root_q  # the same tree both times (same seed)
+    assert chosen["q"] == int(np.argmax(stats_q))
+    most = np.flatnonzero(stats_n == stats_n.max())
+    assert chosen["visits"] == most[np.argmax(stats_q[most])]
+    with pytest.raises(ValueError, match="root_choice"):
+        SearchSettings(root_choice="best")
