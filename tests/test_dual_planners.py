@@ -81,35 +81,25 @@ def test_the_mpc_rollout_leaf_is_mpc_steps_then_the_plan_value():
         mpc_rollout_value_estimate(model, 2, 1, HORIZON, -1, discount)
 
 
+def _drift_search(settings, scale, seed):
+    """One search on the drift toy with every reward times ``scale``: the input, the root's
+    visit counts and the chosen index."""
+    model = drift_to_zero(sigma=0.5, scale=scale)
+    planner = TreeSearchPlanner(model, uniform_actions(), immediate_reward_value(model, 0.9),
+                                settings)  # fmt: skip
+    u, info = planner.act(GaussianBelief(np.array([2.0]), np.eye(1)), np.random.default_rng(seed))
+    return u.tolist(), info["tree"].root_n.tolist(), info["tree"].chosen
+
+
 @pytest.mark.parametrize("seed", range(3))
 def test_relative_exploration_chooses_alike_at_any_reward_scale(seed):
-    settings = SearchSettings(
+    relative = SearchSettings(
         iterations=300, depth=5, exploration=0.5, discount=0.9, exploration_scale="q-range"
     )
-    outcomes = []
-    for scale in (1.0, 100.0):
-        model = drift_to_zero(sigma=0.5, scale=scale)
-        planner = TreeSearchPlanner(
-            model, uniform_actions(), immediate_reward_value(model, 0.9), settings
-        )
-        u, info = planner.act(
-            GaussianBelief(np.array([2.0]), np.eye(1)), np.random.default_rng(seed)
-        )
-        outcomes.append((u.tolist(), info["tree"].root_n.tolist(), info["tree"].chosen))
-    assert outcomes[0] == outcomes[1]
+    assert _drift_search(relative, 1.0, seed) == _drift_search(relative, 100.0, seed)
     # The absolute constant, at the same value, explores differently once rewards grow.
     absolute = SearchSettings(iterations=300, depth=5, exploration=0.5, discount=0.9)
-    visits = []
-    for scale in (1.0, 100.0):
-        model = drift_to_zero(sigma=0.5, scale=scale)
-        planner = TreeSearchPlanner(
-            model, uniform_actions(), immediate_reward_value(model, 0.9), absolute
-        )
-        _, info = planner.act(
-            GaussianBelief(np.array([2.0]), np.eye(1)), np.random.default_rng(seed)
-        )
-        visits.append(info["tree"].root_n.tolist())
-    assert visits[0] != visits[1]
+    assert _drift_search(absolute, 1.0, seed)[1] != _drift_search(absolute, 100.0, seed)[1]
 
 
 def _rollout_planner(problem, settings=None):
