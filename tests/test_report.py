@@ -77,7 +77,7 @@ def test_report_names_every_planner_and_links_its_figures(report):
         assert planner in text
     for name in ("reward_tiny", "time_domain_tiny", "decision_time"):
         assert f"]({report[name].name})" in text
-    assert "fig:noise_plot" in text and "own axis" in text and "Like the paper" in text
+    assert "fig:noise_plot" in text and "same axis" in text and "Like the paper" in text
     assert "| MPC oracle is best |" in text
 
 
@@ -122,6 +122,21 @@ def test_summary_means_are_the_means_of_the_episodes(report):
         medians = text[text.index("Medians of the same episodes") :]
         line = next(x for x in medians.splitlines() if x.startswith(f"| `{row['condition']}`"))
         assert cell in line
+
+
+def test_reward_table_gives_the_per_step_means_beside_the_papers(report):
+    # the paper's values are per-step means: ours beside them are the sums over 5 steps / 5
+    summary = {(r["condition"], r["planner"]): r for r in read_csv(report["summary"])}
+    text = report["report"].read_text()
+    table = text[text.index("mean per step beside the paper's") :]
+    header = next(x for x in table.splitlines() if x.startswith("| condition"))
+    assert "mpc per step" in header and "mpc (paper, per step)" in header
+    column = header.split(" | ").index("mpc per step")
+    for condition in ("process_noise=0.005", "process_noise=0.03"):
+        line = next(x for x in table.splitlines() if x.startswith(f"| `{condition}`"))
+        row = summary[condition, "mpc"]
+        mean, sem = float(row["mean"]) / 5, float(row["sem"]) / 5
+        assert line.split(" | ")[column] == f"{mean:.1f} ± {sem:.1f}"
 
 
 def test_the_printed_command_reproduces_an_episode(report, store_path, tmp_path):

@@ -47,10 +47,10 @@ SUMMARY_CSV = (
     "spec", "condition", "planner", "n", "unstable", "mean", "sem", "median", "ukf_diverged",
     "ukf_param_diverged", "out_of_bound_fraction", "decision_ms_median", "success_rate",
 )  # fmt: skip
-STORED = (*EPISODE_CSV[2:], "rewards", "param_abs_error", "decision_ms")
+STORED = (*EPISODE_CSV[2:], "steps", "rewards", "param_abs_error", "decision_ms")
 NUMERIC = (
     "total_reward", "ukf_diverged", "ukf_param_diverged", "out_of_bound_fraction",
-    "param_abs_error_mean", "success",
+    "param_abs_error_mean", "success", "steps",
 )  # fmt: skip
 
 
@@ -74,6 +74,13 @@ class Sweep:
     cols: dict[str, np.ndarray]
     axis: str | None
     x: list[Any]
+
+    @cached_property
+    def per_step(self) -> np.ndarray:
+        """Each episode's mean reward per step: its total over the steps of its scenario (as
+        stored with it). The paper's figures and Table II give this mean (the authors' code
+        averages the reward over the 50 steps); the tables here give totals."""
+        return self.cols["total_reward"] / self.cols["steps"]
 
     def group(self, condition: int, planner: int) -> np.ndarray:
         """Mask of one (condition, planner)'s episodes."""

@@ -22,35 +22,39 @@ from dualctrl_sim.experiments.report.base import (
 
 
 def write_bounding_figure(sweep: Sweep, table: dict[str, Any], out: Path) -> Path:
-    """``bounding_<slug>.png``: percent of steps outside the bound and median total reward
-    against the desired bound, without and with the heuristic, per planner; the paper's
-    percentages beside ours (its rewards are on another scale, so they are left out)."""
+    """``bounding_<slug>.png``: percent of steps outside the bound and the reward per step
+    (mean ± SEM) against the desired bound, without and with the heuristic, per planner;
+    the paper's values on the same axes (its rewards are per-step means too)."""
     settings = {c["name"]: c["scenario"] for c in sweep.spec["conditions"]}
     bounds = sorted({s["state_bound"] for s in settings.values()})
     fig, (outside, reward) = new_figure(11.0, 2)
     for index, planner in enumerate(sweep.planners):
         colour = planner_colour(planner, index)
         for on, style, label in ((False, ":", "without"), (True, "-", "with heuristic")):
-            percents, sems, medians = [], [], []
+            percents, sems, rewards, reward_sems = [], [], [], []
             for bound in bounds:
                 mask = _mask(sweep, settings, planner, bound, on)
                 mean, sem, _ = mean_sem(sweep.cols["out_of_bound_fraction"][mask & sweep.ok])
-                group = _group(sweep, settings, planner, bound, on)
                 percents.append(mean * 100)
                 sems.append(sem * 100)
-                medians.append(group.median if group else np.nan)
+                mean, sem, _ = mean_sem(sweep.per_step[mask & sweep.ok])
+                rewards.append(mean)
+                reward_sems.append(sem)
             name = f"{planner}, {label}"
             outside.errorbar(bounds, percents, yerr=sems, color=colour, ls=style, marker="o",
                              capsize=3, label=name)  # fmt: skip
-            reward.plot(bounds, medians, color=colour, ls=style, marker="o", label=name)
+            reward.errorbar(bounds, rewards, yerr=reward_sems, color=colour, ls=style,
+                            marker="o", capsize=3, label=name)  # fmt: skip
     for key, label in (("percent_outside", "paper: MCTS"),
                        ("percent_outside_heuristic", "paper: MCTS heuristic")):  # fmt: skip
         style = "-" if "heuristic" in key else ":"
         outside.plot(table["bounds"], table[key], color="grey", ls=style, marker="s", label=label)
+    reward.plot(table["bounds"], table["reward_heuristic"], color="grey", marker="s",
+                label="paper: MCTS heuristic")  # fmt: skip
     outside.set(xlabel="desired state bound", ylabel="% of steps outside the bound",
                 title="steps outside the bound (mean ± SEM)")  # fmt: skip
-    reward.set(xlabel="desired state bound", ylabel="total reward (median)",
-               title="total reward (median over episodes)")  # fmt: skip
+    reward.set(xlabel="desired state bound", ylabel="reward per step (mean ± SEM)",
+               title="reward per step (mean over episodes)")  # fmt: skip
     for ax in (outside, reward):
         ax.set_xticks(bounds)
         ax.grid(alpha=0.3)
@@ -80,9 +84,9 @@ def bounding_section(sweep: Sweep, table: dict[str, Any]) -> list[str]:
         "Percent of steps after which the true state's norm (positions and velocities) is "
         "beyond the desired bound, mean ± SEM over episodes; the heuristic's change in it, "
         "paired by trial where the two cells share their worlds (the same seed); total "
-        "reward mean ± SEM (median in brackets); median decision time. The paper's rewards "
-        "are on another scale than ours (docs/FIDELITY.md): compare the percentages and the "
-        "direction of the rewards.",
+        "reward mean ± SEM (median in brackets), and its mean per step with the heuristic "
+        "beside the paper's (the paper's rewards are per-step means: the authors' code "
+        "averages the reward over the steps); median decision time.",
     ]
     for planner in sweep.planners:
         rows = []
@@ -97,13 +101,14 @@ def bounding_section(sweep: Sweep, table: dict[str, Any]) -> list[str]:
                 _percent(sweep, settings, planner, bound, True),
                 _paper(table["percent_outside_heuristic"], i, "%"),
                 _paired(sweep, settings, planner, bound),
-                _reward(off), _reward(on), _paper(table["reward_heuristic"], i, ""),
+                _reward(off), _reward(on), _per_step(sweep, settings, planner, bound, True),
+                _paper(table["reward_heuristic"], i, ""),
                 _milliseconds(off), _milliseconds(on),
             ])  # fmt: skip
         header = [
             "bound", "outside, without", "paper", "outside, with heuristic", "paper",
             "with - without, paired", "reward without", "reward with heuristic",
-            "paper (with)", "decision ms, without", "decision ms, with",
+            "per step, with", "paper (with, per step)", "decision ms, without", "decision ms, with",
         ]  # fmt: skip
         parts.append(f"`{planner}`:\n\n" + markdown_table(header, rows))
     return parts
@@ -130,6 +135,15 @@ def _percent(
     mask = _mask(sweep, settings, planner, bound, on)
     mean, sem, n = mean_sem(sweep.cols["out_of_bound_fraction"][mask & sweep.ok] * 100)
     return "-" if n == 0 else f"{mean:.1f}% ± {sem:.1f}"
+
+
+def _per_step(
+    sweep: Sweep, settings: dict[str, dict[str, Any]], planner: str, bound: float, on: bool
+) -> str:
+    """Mean ± SEM over the finished episodes of their reward per step."""
+    mask = _mask(sweep, settings, planner, bound, on)
+    mean, sem, n = mean_sem(sweep.per_step[mask & sweep.ok])
+    return "-" if n == 0 else f"{mean:.1f} ± {sem:.1f}"
 
 
 def _paired(sweep: Sweep, settings: dict[str, dict[str, Any]], planner: str, bound: float) -> str:

@@ -1,6 +1,7 @@
-"""The report's section on one sweep of the benchmark, and on the paper's claims: total
-reward against the swept field (the paper's values beside, on their own axis, where the
-sweep reproduces a paper figure), its tables of means and medians, the time-domain figure
+"""The report's section on one sweep of the benchmark, and on the paper's claims: the mean
+reward per step against the swept field (the paper's values, also per-step means, on the
+same axis where the sweep reproduces a paper figure), its tables of total rewards' means
+(with the per-step means beside the paper's) and medians, the time-domain figure
 (parameter error and reward per step), and the paper's claims tested on the stored
 episodes of the sweeps that reproduce its figures (``claims.py``).
 """
@@ -14,7 +15,7 @@ from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
 from dualctrl_sim.experiments import claims
-from dualctrl_sim.experiments.claims import ClaimResult, SweepRewards
+from dualctrl_sim.experiments.claims import ClaimResult, SweepRewards, mean_sem
 from dualctrl_sim.experiments.report.base import (
     PAPER_VALUES,
     Group,
@@ -30,11 +31,13 @@ AXIS_LABELS = {
     "param_lower_bound": "parameter lower bound",
 }
 PAPER_SCALE_NOTE = (
-    "The paper's values are drawn on their own axis: its totals come from the authors' "
-    "setup and are on another scale than this store's (reward weights and initial "
-    "conditions shape the totals; docs/FIDELITY.md), so compare the curves' shapes and the "
-    "planners' order, not the numbers."
+    "The paper's values are means of the reward per step (the authors' code averages each "
+    "episode's reward over its 50 steps), so the figure draws ours as the same per-step "
+    "means, {where}; the tables give totals (sums over the steps), with the per-step means "
+    "beside the paper's. The levels still differ where the setups do (docs/FIDELITY.md)."
 )
+SAME_AXIS = "on the same axis"
+OWN_PANEL = "the paper's on a panel of their own with the same y axis (it sweeps another field)"
 
 
 # -- figures ----------------------------------------------------------------------------------
@@ -45,24 +48,32 @@ def _positions(sweep: Sweep) -> np.ndarray:
     return np.asarray(sweep.x, dtype=float) if sweep.axis else np.arange(len(sweep.x), dtype=float)
 
 
+def per_step_stats(sweep: Sweep, condition: int, planner: int) -> tuple[float, float, float]:
+    """Mean, SEM and median of the per-step mean reward of one (condition, planner)'s
+    finished episodes (NaNs with none)."""
+    values = sweep.per_step[sweep.group(condition, planner) & sweep.ok]
+    mean, sem, n = mean_sem(values)
+    return mean, sem, float(np.median(values)) if n else np.nan
+
+
 def reward_figure(sweep: Sweep, paper_figure: dict[str, Any] | None) -> Figure:
-    """Total reward per condition and planner, as mean ± SEM and as median with its 95%
-    interval (a few runaway episodes can dominate a mean); the paper's beside them."""
-    columns = 3 if paper_figure else 2
+    """The mean reward per step per condition and planner, as mean ± SEM and as median with
+    its 95% interval (a few runaway episodes can dominate a mean). The paper's values are
+    per-step means too, so they are drawn on the means' axis (dashed); on a panel of their
+    own, with the same y axis, only where the paper's figure sweeps another field."""
+    overlay = bool(paper_figure) and sweep.axis == paper_figure["axis"]
+    columns = 3 if paper_figure and not overlay else 2
     fig, axes = new_figure(5.2 * columns + 0.8, columns, sweep.axis is None)
     x = _positions(sweep)
     order = np.argsort(x)
     width = np.ptp(x) if x.size > 1 else 1.0
-    groups = sweep.groups
     for i, planner in enumerate(sweep.planners):
-        stats = [groups.get((c, planner)) for c in sweep.conditions]
-        mean, sem, median = (
-            np.array([getattr(g, name) if g else np.nan for g in stats])
-            for name in ("mean", "sem", "median")
-        )
+        mean, sem, median = np.array(
+            [per_step_stats(sweep, ci, i) for ci in range(len(sweep.conditions))]
+        ).T
         low, high = np.array(
             [
-                median_interval(sweep.cols["total_reward"][sweep.group(ci, i) & sweep.ok])
+                median_interval(sweep.per_step[sweep.group(ci, i) & sweep.ok])
                 for ci in range(len(sweep.conditions))
             ]
         ).T
@@ -72,18 +83,23 @@ def reward_figure(sweep: Sweep, paper_figure: dict[str, Any] | None) -> Figure:
         axes[0].errorbar(x[order] + shift, mean[order], sem[order], capsize=3, **style)
         spread = np.vstack([median - low, high - median])[:, order]
         axes[1].errorbar(x[order] + shift, median[order], spread, capsize=3, **style)
-    axes[0].set_ylabel("total reward (mean ± SEM)")
-    axes[0].set_title(f"{sweep.spec['name']}: means")
-    axes[1].set_ylabel("total reward (median, 95% interval)")
+    axes[0].set_ylabel("reward per step (mean over episodes ± SEM)")
+    axes[0].set_title(f"{sweep.spec['name']}: means" + (", the paper's dashed" if overlay else ""))
+    axes[1].set_ylabel("reward per step (median, 95% interval)")
     axes[1].set_title(f"{sweep.spec['name']}: medians")
     for ax in axes[:2]:
         _label_x(ax, sweep)
-        ax.legend(fontsize=8)
     if paper_figure:
-        _paper_panel(axes[2], paper_figure, sweep.planners)
-        if sweep.axis == paper_figure["axis"]:
-            axes[0].sharex(axes[2])
-            axes[1].sharex(axes[2])
+        _paper_curves(axes[0] if overlay else axes[2], paper_figure, sweep.planners, overlay)
+        if not overlay:
+            axes[2].sharey(axes[0])
+            axes[2].set_xlabel(AXIS_LABELS.get(paper_figure["axis"], paper_figure["axis"]))
+            axes[2].set_ylabel("reward per step in the paper (mean ± SEM)")
+            axes[2].set_title(f"the paper's Fig. {paper_figure['label']}")
+            axes[2].grid(alpha=0.3)
+            axes[2].legend(fontsize=8)
+    for ax in axes[:2]:
+        ax.legend(fontsize=7 if overlay else 8)
     return fig
 
 
@@ -96,8 +112,9 @@ def _label_x(ax: Axes, sweep: Sweep) -> None:
     ax.grid(alpha=0.3)
 
 
-def _paper_panel(ax: Axes, figure: dict[str, Any], planners: list[str]) -> None:
-    """The paper's values of one figure, in our planners' colours."""
+def _paper_curves(ax: Axes, figure: dict[str, Any], planners: list[str], overlay: bool) -> None:
+    """The paper's values of one figure (per-step means ± SEM), dashed, in our planners'
+    colours; labelled as the paper's where they share the axes with ours."""
     names = list(figure["planners"])
     width = max(np.ptp(v["x"]) for v in figure["planners"].values())
     for i, name in enumerate(names):
@@ -105,15 +122,10 @@ def _paper_panel(ax: Axes, figure: dict[str, Any], planners: list[str]) -> None:
         index = planners.index(name) if name in planners else len(planners) + i
         shift = (i - (len(names) - 1) / 2) * 0.008 * width
         ax.errorbar(
-            np.asarray(values["x"]) + shift, values["mean"], values["sem"], label=name,
-            color=planner_colour(name, index), marker="o", markersize=3, capsize=3,
-            linestyle="--",
+            np.asarray(values["x"]) + shift, values["mean"], values["sem"],
+            label=f"{name} (paper)" if overlay else name, color=planner_colour(name, index),
+            marker="s", markersize=3, capsize=3, linestyle="--", alpha=0.8,
         )  # fmt: skip
-    ax.set_xlabel(AXIS_LABELS.get(figure["axis"], figure["axis"]))
-    ax.set_ylabel("total reward in the paper (mean ± SEM)")
-    ax.set_title(f"the paper's Fig. {figure['label']} (own scale)")
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
 
 
 def time_domain_condition(spec: dict[str, Any]) -> str:
@@ -168,11 +180,19 @@ def sweep_section(sweep: Sweep, figure: dict[str, Any] | None) -> list[str]:
     if figure:
         parts.append(
             f'This sweep reproduces the paper\'s Fig. `{figure["label"]}` ("{figure["caption"]}"). '
-            + PAPER_SCALE_NOTE
+            + PAPER_SCALE_NOTE.format(
+                where=SAME_AXIS if sweep.axis == figure["axis"] else OWN_PANEL
+            )
             + _setting_check(sweep, figure)
         )
-    parts.append(f"![total reward, {name}](reward_{sweep.slug}.png)")
-    parts.append(_reward_table(sweep, figure))
+    parts.append(f"![reward per step, {name}](reward_{sweep.slug}.png)")
+    parts.append(
+        "Total reward (the sum over the episode's steps), mean ± SEM over the finished "
+        "episodes"
+        + (", and the mean per step beside the paper's:" if figure else ":")
+        + "\n\n"
+        + _reward_table(sweep, figure)
+    )
     parts.append(
         "Medians of the same episodes (total rewards are heavy-tailed: a few runaway "
         "episodes can move a mean by more than the planners' differences):\n\n"
@@ -230,18 +250,24 @@ def _pm(mean: float, sem: float) -> str:
 
 
 def _reward_table(sweep: Sweep, figure: dict[str, Any] | None) -> str:
-    """Mean ± SEM (n) per condition and planner, the paper's values and both orderings."""
+    """Total reward, mean ± SEM (n), per condition and planner; where the sweep reproduces a
+    paper figure, the per-step means of the planners the paper has beside its values (the
+    paper's scale), and both orderings."""
     groups = sweep.groups
     paper_planners = [p for p in sweep.planners if figure and p in figure["planners"]]
-    header = ["condition", *sweep.planners, *(f"{p} (paper)" for p in paper_planners)]
+    header = ["condition", *sweep.planners, *(f"{p} per step" for p in paper_planners)]
+    header += [f"{p} (paper, per step)" for p in paper_planners]
     if figure:
         header += ["order (ours)", "order (paper)"]
     rows = []
-    for condition, x in zip(sweep.conditions, sweep.x, strict=True):
+    for ci, (condition, x) in enumerate(zip(sweep.conditions, sweep.x, strict=True)):
         ours = {p: groups.get((condition, p)) for p in sweep.planners}
         cells = [f"`{condition}`"]
         for g in ours.values():
             cells.append(_group_cell(g))
+        for p in paper_planners:
+            mean, sem, _ = per_step_stats(sweep, ci, sweep.planners.index(p))
+            cells.append(_pm(mean, sem))
         theirs = _paper_at(figure, sweep.axis, x)
         cells += [_pm(*theirs[p]) if p in theirs else "-" for p in paper_planners]
         if figure:
