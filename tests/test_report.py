@@ -75,7 +75,7 @@ def test_report_names_every_planner_and_links_its_figures(report):
     assert report["report"].name == "report.md"
     for planner in PLANNERS:
         assert planner in text
-    for name in ("reward_tiny", "time_domain_tiny", "decision_time"):
+    for name in ("reward_tiny", "time_domain_tiny", "decision_time", "profile_tiny"):
         assert f"]({report[name].name})" in text
     assert "fig:noise_plot" in text and "same axis" in text and "Like the paper" in text
     assert "| MPC oracle is best |" in text
@@ -83,7 +83,7 @@ def test_report_names_every_planner_and_links_its_figures(report):
 
 def test_every_figure_is_a_real_png(report):
     pngs = [p for p in report.values() if p.suffix == ".png"]
-    assert len(pngs) == 3
+    assert len(pngs) == 4
     for path in pngs:
         assert path.read_bytes().startswith(PNG_SIGNATURE)
         pixels = imread(path)

@@ -1,13 +1,40 @@
 """The report's robust statistics (``report/robust.py``) against hand-computed cases and
-known distributions."""
+known distributions, the per-step scale against sums / steps, and the new files of a report
+on a real (tiny) sweep."""
 
+import csv
 import time
 
 import numpy as np
 import pytest
 from scipy import stats
 
-from dualctrl_sim.experiments.report import robust
+from dualctrl_sim.experiments.report import robust, write_report
+from dualctrl_sim.experiments.report.base import load_sweeps
+from dualctrl_sim.experiments.report.scores import POOLED, ROBUST_CSV
+from dualctrl_sim.experiments.spec import load_spec
+from dualctrl_sim.experiments.store import ResultsStore
+from dualctrl_sim.experiments.sweep import run_sweep
+
+SPEC = """
+[sweep]
+name = "tiny"
+description = "two planners, two noise levels, steps differing between them"
+seed = 5
+trials = 4
+planners = ["mpc-oracle", "mpc"]
+paper_figure = "noise"
+
+[[conditions]]
+name = "quiet"
+process_noise = 0.005
+steps = 4
+
+[[conditions]]
+name = "noisy"
+process_noise = 0.03
+steps = 6
+"""
 
 # -- the interquartile mean ----------------------------------------------------------------
 
@@ -171,3 +198,79 @@ def test_bootstrap_is_vectorised():
         robust.iqm_interval(values)
         robust.probability_of_improvement(values, values[::-1])
     assert time.perf_counter() - start < 2.0
+
+
+# -- the report ------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def store_path(tmp_path_factory):
+    """A real results store: a tiny sweep whose conditions differ in their steps."""
+    folder = tmp_path_factory.mktemp("store")
+    (folder / "tiny.toml").write_text(SPEC)
+    db = folder / "results.sqlite"
+    with ResultsStore(db) as store:
+        outcome = run_sweep(load_spec(folder / "tiny.toml"), store, workers=1, progress=False)
+    assert outcome.stored == 16 and not outcome.failures
+    return db
+
+
+@pytest.fixture(scope="module")
+def report(store_path, tmp_path_factory):
+    return write_report(store_path, tmp_path_factory.mktemp("report"))
+
+
+def read_csv(path):
+    with path.open(newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+def test_per_step_scale_is_the_sum_over_the_scenario_steps(store_path):
+    with ResultsStore(store_path, create=False) as store:
+        (sweep,) = load_sweeps(store)
+    steps = {c["name"]: c["scenario"]["steps"] for c in sweep.spec["conditions"]}
+    assert steps == {"quiet": 4, "noisy": 6}
+    for i, row in enumerate(sweep.rows):
+        assert sweep.per_step[i] == pytest.approx(row["total_reward"] / steps[row["condition"]])
+        assert sweep.per_step[i] == pytest.approx(row["rewards"].mean())
+
+
+def test_report_writes_the_robust_table_and_profiles(report, store_path):
+    assert report["robust"].name == "robust.csv"
+    assert report["profile_tiny"].read_bytes().startswith(b"\x89PNG")
+    rows = read_csv(report["robust"])
+    assert list(rows[0]) == list(ROBUST_CSV)
+    assert {(r["condition"], r["planner"]) for r in rows} == {
+        (c, p) for c in ("quiet", "noisy", POOLED) for p in ("mpc-oracle", "mpc")
+    }
+    with ResultsStore(store_path, create=False) as store:
+        episodes = store.episodes()
+    for row in rows:
+        if row["condition"] == POOLED:
+            continue
+        key = (row["condition"], row["planner"])
+        mine = [e for e in episodes if (e["condition"], e["planner"]) == key]
+        totals = np.array([e["total_reward"] for e in mine])
+        assert int(row["n"]) == 4
+        assert float(row["iqm"]) == pytest.approx(stats.trim_mean(totals, 0.25))
+        assert float(row["iqm_low"]) <= float(row["iqm"]) <= float(row["iqm_high"])
+        steps = 4 if row["condition"] == "quiet" else 6
+        assert float(row["iqm_per_step"]) == pytest.approx(float(row["iqm"]) / steps)
+        if row["planner"] == "mpc":
+            assert row["p_improve_vs_mpc"] == "" and row["paired_trials"] == "0"
+        else:
+            base = {e["trial"]: e["total_reward"] for e in episodes
+                    if (e["condition"], e["planner"]) == (row["condition"], "mpc")}  # fmt: skip
+            expected = np.mean([robust.wins(e["total_reward"], base[e["trial"]]) for e in mine])
+            assert float(row["p_improve_vs_mpc"]) == pytest.approx(expected)
+            assert row["paired_trials"] == "4"
+    text = report["report"].read_text()
+    assert "### tiny: robust statistics" in text and "](profile_tiny.png)" in text
+    assert "P(J_p > J_mpc)" in text and "robust.csv" in text
+    # the paper's figure sweeps another field: its own panel, our per-step scale
+    assert "a panel of their own with the same y axis" in text and "mpc per step" in text
+
+
+def test_report_regenerates_the_same_statistics(report, store_path, tmp_path):
+    again = write_report(store_path, tmp_path / "again")
+    assert again["robust"].read_bytes() == report["robust"].read_bytes()

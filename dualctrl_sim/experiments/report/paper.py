@@ -362,7 +362,10 @@ def claims_section(sweeps: list[Sweep], paper: dict[str, Any]) -> list[str]:
         "planners in one condition are paired by trial (every planner of a trial faces the "
         "same seed), with the standard error of the per-trial differences; differences "
         "between conditions are unpaired. SE: standard error; n: trials or episodes behind "
-        "a number. A claim whose sweep or planners are missing is not testable.",
+        "a number. A claim whose sweep or planners are missing is not testable. Beside "
+        "these tests, each sweep's section gives the robust statistics of the same "
+        "episodes: interquartile means and the probability of improvement over CE-MPC, "
+        "paired by trial, with bootstrap intervals (`robust.csv`).",
         markdown_table(["claim", "test", "result", "numbers"], rows),
         f"Notes on the paper's own values (`{PAPER_VALUES.name}`):\n\n{notes}",
     ]

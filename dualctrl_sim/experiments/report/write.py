@@ -1,7 +1,8 @@
 """The report of a results store: ``report.md`` with its figures (PNG) and tables (CSV).
 
-For every sweep it draws total reward against the swept field and the time-domain figure
-(``paper.py``), a stress test its degradation figures (``stress.py``), the paper's Table II
+For every sweep it draws the reward per step against the swept field and the time-domain
+figure (``paper.py``), a sweep of conditions its robust statistics and performance profiles
+(``scores.py``), a stress test its degradation figures (``stress.py``), the paper's Table II
 its own figure (``bounding.py``), a sweep with the oracle and CE-MPC the share of the
 oracle's margin each other planner recovers (``margin.py``) and each tuning run its history
 (``tuning.py``); across
@@ -53,6 +54,14 @@ from dualctrl_sim.experiments.report.paper import (
     sweep_section,
     time_domain_figure,
 )
+from dualctrl_sim.experiments.report.scores import (
+    ROBUST_CSV,
+    has_robust,
+    profile_figure,
+    robust_csv_rows,
+    robust_rows,
+    robust_section,
+)
 from dualctrl_sim.experiments.report.stress import stress_section, write_stress_figures
 from dualctrl_sim.experiments.report.tuning import tuning_sections
 from dualctrl_sim.experiments.store import ResultsStore
@@ -79,6 +88,7 @@ def write_report(db_path: str | Path, out_dir: str | Path) -> dict[str, Path]:
     paper = tomllib.loads(PAPER_VALUES.read_text())
     paths: dict[str, Path] = {}
     margins: dict[str, list] = {}
+    robusts: dict[str, list] = {}
     if sweeps:  # tunings have a CSV of their own
         paths["episodes"] = write_csv(out / "episodes.csv", EPISODE_CSV, episode_rows(sweeps))
         paths["summary"] = write_csv(out / "summary.csv", SUMMARY_CSV, summary_rows(sweeps))
@@ -96,6 +106,11 @@ def write_report(db_path: str | Path, out_dir: str | Path) -> dict[str, Path]:
         if sweep.spec["paper_figure"] == "bounding":
             table = paper["tables"]["bounding"]
             paths[f"bounding_{sweep.slug}"] = write_bounding_figure(sweep, table, out)
+        if has_robust(sweep):
+            robusts[sweep.slug] = robust_rows(sweep)
+            paths[f"profile_{sweep.slug}"] = save_png(
+                profile_figure(sweep), out / f"profile_{sweep.slug}.png"
+            )
         if has_margin(sweep):
             rows = margins[sweep.slug] = recovered(sweep)
             paths[f"margin_{sweep.slug}"] = save_png(
@@ -104,12 +119,15 @@ def write_report(db_path: str | Path, out_dir: str | Path) -> dict[str, Path]:
             paths[f"margin_csv_{sweep.slug}"] = write_csv(
                 out / f"margin_{sweep.slug}.csv", MARGIN_CSV, margin_csv_rows(rows)
             )
+    if robusts:
+        rows = [r for s in sweeps if s.slug in robusts for r in robust_csv_rows(s, robusts[s.slug])]
+        paths["robust"] = write_csv(out / "robust.csv", ROBUST_CSV, rows)
     tuning_paths, tuning_parts = tuning_sections(tunings, out)
     paths |= tuning_paths
     decisions = decision_times(sweeps)
     if sweeps:
         paths["decision_time"] = save_png(decision_figure(decisions), out / "decision_time.png")
-    text = _markdown(Path(db_path), sweeps, paper, decisions, paths, tuning_parts, margins)
+    text = _markdown(Path(db_path), sweeps, paper, decisions, paths, tuning_parts, margins, robusts)
     paths["report"] = out / "report.md"
     write_atomic(paths["report"], lambda fh: fh.write(text.encode()))
     return paths
@@ -123,6 +141,7 @@ def _markdown(
     paths: dict[str, Path],
     tuning_parts: list[str],
     margins: dict[str, list],
+    robusts: dict[str, list],
 ) -> str:
     total = sum(len(s.rows) for s in sweeps)
     unstable = sum(int(np.sum(~s.ok)) for s in sweeps)
@@ -133,7 +152,14 @@ def _markdown(
             f"Store `{db}`: {total} episodes ({unstable} unstable) in {len(sweeps)} sweep(s); "
             f"written {now}. Tables: [episodes.csv]({paths['episodes'].name}) (one row per "
             f"episode), [summary.csv]({paths['summary'].name}) (per sweep, condition and "
-            "planner). Unstable episodes (the simulation blew up) are counted, not averaged.",
+            "planner)"
+            + (
+                f", [robust.csv]({paths['robust'].name}) (interquartile means and the "
+                "probability of improvement over CE-MPC)"
+                if "robust" in paths
+                else ""
+            )
+            + ". Unstable episodes (the simulation blew up) are counted, not averaged.",
             counts_table(sweeps),
         ]
     for sweep in sweeps:
@@ -141,6 +167,9 @@ def _markdown(
             parts += stress_section(sweep)
         else:
             parts += sweep_section(sweep, paper["figures"].get(sweep.spec["paper_figure"]))
+        if sweep.slug in robusts:
+            figure = paths[f"profile_{sweep.slug}"].name
+            parts += robust_section(sweep, robusts[sweep.slug], figure)
         if sweep.spec["paper_figure"] == "bounding":
             parts += bounding_section(sweep, paper["tables"]["bounding"])
         if sweep.slug in margins:
