@@ -1,7 +1,8 @@
 """The report of a results store (``write_report``): ``report.md`` with its figures and
 tables. ``base`` holds the sweeps read as columns and the drawing and table helpers every
-section uses; ``paper``, ``stress``, ``bounding`` and ``tuning`` one kind of section each,
-``overview`` the parts across sweeps, and ``write`` puts them together."""
+section uses; ``paper``, ``stress``, ``bounding``, ``tuning``, ``margin`` and ``scores`` one
+kind of section each (``robust`` the statistics ``scores`` shows), ``overview`` the parts
+across sweeps, and ``write`` puts them together."""
 
 from dualctrl_sim.experiments.report.base import EPISODE_CSV, PAPER_VALUES
 from dualctrl_sim.experiments.report.stress import (

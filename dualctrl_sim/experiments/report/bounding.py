@@ -1,7 +1,7 @@
 """The report's reproduction of the paper's Table II: a tree planner with and without the
 probabilistic bounding heuristic at several desired state bounds, as percent of steps
-outside the bound and total reward, beside the paper's values, with the heuristic's cost
-in decision time."""
+outside the bound and reward (totals, and per step beside the paper's per-step values),
+with the heuristic's cost in decision time."""
 
 from __future__ import annotations
 
