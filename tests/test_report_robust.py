@@ -120,6 +120,13 @@ def test_bootstrap_iqms_are_those_of_the_resamples():
     assert (low, high) == pytest.approx(tuple(np.percentile(means, [2.5, 97.5])), abs=1e-12)
 
 
+def test_kept_and_fresh_resamples_are_the_same(monkeypatch):
+    values = np.random.default_rng(9).normal(size=64)
+    kept = robust.iqm_interval(values, rng=5)
+    monkeypatch.setattr(robust, "CACHED_DRAWS", 0)  # every matrix drawn afresh
+    assert robust.iqm_interval(values, rng=5) == kept
+
+
 def test_bootstrap_is_seeded():
     values = np.random.default_rng(3).normal(size=40)
     assert robust.iqm_interval(values) == robust.iqm_interval(values)

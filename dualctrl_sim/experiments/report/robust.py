@@ -76,9 +76,19 @@ def resample_indices(
     return out
 
 
-@lru_cache(maxsize=32)
+CACHED_DRAWS = 1 << 21  # the largest matrix kept (16 MiB); a larger one is drawn each time
+
+
 def _seeded_draws(seed: int, stratum: int, size: int, resamples: int) -> np.ndarray:
-    """(resamples, size) uniform draws from ``range(size)`` of stream (seed, stratum)."""
+    """(resamples, size) uniform draws from ``range(size)`` of stream (seed, stratum):
+    the same matrix whether it was kept or is drawn again."""
+    if size * resamples <= CACHED_DRAWS:
+        return _kept_draws(seed, stratum, size, resamples)
+    return np.random.default_rng([seed, stratum]).integers(0, size, (resamples, size))
+
+
+@lru_cache(maxsize=32)
+def _kept_draws(seed: int, stratum: int, size: int, resamples: int) -> np.ndarray:
     draws = np.random.default_rng([seed, stratum]).integers(0, size, (resamples, size))
     draws.flags.writeable = False
     return draws
@@ -109,8 +119,8 @@ def iqm_interval(
     resamples: int = RESAMPLES,
     rng: np.random.Generator | int | None = None,
 ) -> tuple[float, float, float]:
-    """The IQM of ``values`` (pooled over their ``strata``, if given) and its stratified
-    bootstrap 95% percentile interval: (iqm, low, high); NaNs with no values."""
+    """The IQM of ``values`` (finite; pooled over their ``strata``, if given) and its
+    stratified bootstrap 95% percentile interval: (iqm, low, high); NaNs with no values."""
     return iqm_intervals(np.asarray(values, dtype=float)[None, :], strata, resamples, rng)[0]
 
 
