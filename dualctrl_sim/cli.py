@@ -308,7 +308,7 @@ def _run(args: argparse.Namespace) -> None:
     from dualctrl_sim.episode import run_episode
     from dualctrl_sim.outputs import MARKER, RunOutputs
     from dualctrl_sim.policies import build_policy
-    from dualctrl_sim.record import RecordingOptions, parse_tree_steps, write_recording
+    from dualctrl_sim.recording_options import RecordingOptions, parse_tree_steps
     from dualctrl_sim.scene import check_scene
 
     if args.episode < 0:
@@ -349,6 +349,8 @@ def _run(args: argparse.Namespace) -> None:
         try:
             paths = {}
             if args.rrd is not None:
+                from dualctrl_sim.record import write_recording
+
                 options = RecordingOptions(tree_steps=tree_steps)
                 write_recording(result, outputs.staged(args.rrd), options)
                 paths["recording"] = args.rrd

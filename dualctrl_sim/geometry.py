@@ -7,7 +7,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.stats import chi2
+from scipy.special import gammaincinv
 
 from dualctrl_sim.model import PX, PY, RBX, RBY, TH
 
@@ -31,7 +31,7 @@ def position_ellipse_axes(covs: np.ndarray, confidence: float) -> tuple[np.ndarr
     confidence ellipses: axes sqrt(chi2_2(confidence) * eigenvalue) along the eigenvectors
     of each covariance's 2x2 position block."""
     values, vectors = np.linalg.eigh(covs[:, :2, :2])
-    scale = math.sqrt(chi2.ppf(confidence, df=2))
+    scale = math.sqrt(2.0 * gammaincinv(1.0, confidence))  # sqrt(chi2_2.ppf(confidence))
     semi_axes = scale * np.sqrt(np.maximum(values, 0.0))
     return semi_axes, np.arctan2(vectors[:, 1, 0], vectors[:, 0, 0])
 

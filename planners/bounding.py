@@ -32,7 +32,7 @@ import warnings
 import numpy as np
 from numba import njit
 from numba.core.errors import NumbaExperimentalFeatureWarning
-from scipy.stats import chi2
+from scipy.special import gammaincinv  # not scipy.stats: a second of import time
 
 from planners.actions import psd_cholesky
 from planners.tree_search import Plugin
@@ -53,7 +53,7 @@ def confidence_scale(confidence: float, dimension: int) -> float:
         raise ValueError(f"confidence must be in (0, 1), got {confidence}")
     if dimension < 1:
         raise ValueError(f"dimension must be at least 1, got {dimension}")
-    return math.sqrt(chi2.ppf(confidence, dimension))
+    return math.sqrt(2.0 * gammaincinv(0.5 * dimension, confidence))  # chi2.ppf's formula
 
 
 def noise_bound(noise_cov: np.ndarray, confidence: float) -> float:

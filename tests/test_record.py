@@ -13,13 +13,12 @@ from scipy.stats import chi2
 from dualctrl_sim.episode import run_episode
 from dualctrl_sim.policies import PolicySetup, build_policy
 from dualctrl_sim.record import (
-    RecordingOptions,
     contact_points,
-    parse_tree_steps,
     position_ellipses,
     tree_nodes_to_draw,
     write_recording,
 )
+from dualctrl_sim.recording_options import RecordingOptions, parse_tree_steps
 from dualctrl_sim.scenario import Scenario
 from planners.base import TreeArrays, TreeStatistics
 
