@@ -233,19 +233,22 @@ def markdown_table(header: list[str], rows: list[list[Any]]) -> str:
 
 
 def new_figure(
-    width: float, columns: int, long_x_labels: bool = False
+    width: float, columns: int, long_x_labels: bool = False, label_inches: float = 1.2
 ) -> tuple[Figure, list[Axes]]:
     """A figure of ``columns`` panels side by side, with margins fixed in inches
-    (constrained layout would double the time it takes to draw)."""
-    fig = Figure(figsize=(width, FIGURE_HEIGHT))
+    (constrained layout would double the time it takes to draw); with ``long_x_labels``
+    the bottom margin is ``label_inches`` tall, and the figure grows by what it takes
+    beyond the default so that the panels keep their height."""
+    bottom = label_inches if long_x_labels else 0.55
+    height = FIGURE_HEIGHT + max(0.0, bottom - 1.2)
+    fig = Figure(figsize=(width, height))
     left, right, gap, top = 0.95, 0.2, 0.95, 0.45
-    bottom = 1.2 if long_x_labels else 0.55
     panel = (width - left - right - gap * (columns - 1)) / columns
     fig.subplots_adjust(
         left=left / width,
         right=1 - right / width,
-        bottom=bottom / FIGURE_HEIGHT,
-        top=1 - top / FIGURE_HEIGHT,
+        bottom=bottom / height,
+        top=1 - top / height,
         wspace=gap / panel,
     )
     return fig, list(fig.subplots(1, columns, squeeze=False)[0])

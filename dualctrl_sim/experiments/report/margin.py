@@ -142,7 +142,9 @@ def margin_csv_rows(rows: list[Recovered]) -> list[list[object]]:
 def margin_figure(sweep: Sweep, rows: list[Recovered]) -> Figure:
     """The share of the oracle margin each planner recovers, per condition, with its 95%
     interval; 0 is CE-MPC, 1 the oracle."""
-    fig, (ax,) = new_figure(max(6.0, 0.55 * len(sweep.conditions) + 3.0), 1, True)
+    longest = max(len(name) for name in sweep.conditions)  # rotated 60 degrees, 7 points
+    width = max(6.0, 0.55 * len(sweep.conditions) + 3.0)
+    fig, (ax,) = new_figure(width, 1, True, label_inches=max(1.2, 0.065 * longest + 0.3))
     x = np.arange(len(sweep.conditions), dtype=float)
     planners = [p for p in sweep.planners if p not in (ORACLE, BASELINE)]
     offsets = np.linspace(-0.25, 0.25, len(planners)) if len(planners) > 1 else [0.0]
