@@ -145,6 +145,7 @@ def test_invalid_settings_are_refused():
             Scenario().replace(**{field: value})
 
 
+@pytest.mark.slow  # 71 s on a fresh clone: 12 tree episodes, the plug-in compiled (uncacheable)
 def test_with_the_heuristic_fewer_steps_leave_the_bound():
     # Small trees (as the paper's 300 nodes) on a tight bound; the same worlds with and
     # without the heuristic.
@@ -177,6 +178,7 @@ def test_the_command_line_turns_the_heuristic_on(tmp_path):
     assert "tree planners" in refused.stderr and not (tmp_path / "no").exists()
 
 
+@pytest.mark.slow  # 36 s: a sweep worker compiles the bounded search again
 def test_the_report_sets_table_ii_beside_the_paper(tmp_path):
     spec = tmp_path / "bounding.toml"
     spec.write_text(

@@ -81,6 +81,7 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path, toml, args, message):
     assert not out.exists()
 
 
+@pytest.mark.slow  # 48 s: the whole bench, each tree planner compiled in its process
 def test_bench_json(tmp_path):
     out = tmp_path / "bench.json"
     p = dualctrl("bench", "--quick", "--json", out)

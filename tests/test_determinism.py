@@ -7,6 +7,8 @@ import os
 import subprocess
 import sys
 
+import pytest
+
 # Compiles (and caches) the leaf kernels of the model and the filter on their own.
 LEAVES = """
 import numpy as np
@@ -39,6 +41,7 @@ def python(code, cache):
     return p.stdout
 
 
+@pytest.mark.slow  # 74 s: everything compiled twice, into two empty caches
 def test_an_episode_does_not_depend_on_the_compile_cache(tmp_path):
     python(LEAVES, tmp_path / "leaves_first")
     against_cached_leaves = python(EPISODE, tmp_path / "leaves_first")

@@ -111,6 +111,7 @@ def _rollout_planner(problem, settings=None):
     return RolloutPlanner(problem.model, base, tail, settings)
 
 
+@pytest.mark.slow  # 20 s: 2 x 30 toy episodes, the rollout planner compiled
 def test_the_rollout_planner_probes_where_certainty_equivalence_never_moves():
     """The unknown-gain-sign toy: CE-MPC (gain estimate 0) sees no effect of any input;
     rollouts through the belief MDP see that a push reveals the sign. 30 seeds."""

@@ -121,6 +121,11 @@ def test_ctrl_c_stops_a_run_on_osqp(tmp_path):
 
 
 def test_ctrl_c_stops_a_run_on_the_simplex_promptly(tmp_path):
+    # A short run first fills the compile cache: a signal that lands while numba compiles
+    # waits for the compiler (seconds, on a fresh clone), which is not what is timed here.
+    warm = start("run", "--planner", "mpc", "--steps", 2, "--out", tmp_path / "warm", "--quiet")
+    finish(warm, timeout=300)
+    assert warm.returncode == 0
     out = tmp_path / "out"
     run = start("run", "--planner", "mpc", "--steps", 10**5, "--out", out, "--quiet")
     wait_until(lambda: planning(run), run)

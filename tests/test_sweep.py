@@ -63,6 +63,7 @@ def one_worker(tmp_path_factory) -> Path:
     return db
 
 
+@pytest.mark.slow  # 39 s with the one-worker sweep it compares against
 def test_smoke_sweep_on_two_workers_equals_one_worker(one_worker, tmp_path):
     db = tmp_path / "results.sqlite"
     p = dualctrl("sweep", SMOKE, "--db", db, "--workers", "2")
@@ -108,6 +109,7 @@ def _children(pid: int) -> list[int]:
     return [int(p) for p in found.stdout.split()]
 
 
+@pytest.mark.slow  # 36 s: a sweep killed and resumed, in processes of its own
 def test_killed_sweep_resumes_with_nothing_lost_or_repeated(one_worker, tmp_path):
     db = tmp_path / "results.sqlite"
     command = [sys.executable, "-m", "dualctrl_sim.cli", "sweep", str(SMOKE), "--db", str(db)]

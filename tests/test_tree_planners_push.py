@@ -4,6 +4,7 @@ settings, the command-line options, and determinism."""
 import json
 
 import numpy as np
+import pytest
 from cli_helpers import dualctrl
 from test_record import column, read_back
 
@@ -13,6 +14,7 @@ from dualctrl_sim.scenario import Scenario
 from planners.tree_search import SearchSettings
 
 
+@pytest.mark.slow  # 19 s: 50 searches of 3000 iterations
 def test_mcts_runs_50_steps_at_the_papers_settings_and_records_its_trees(tmp_path):
     rrd = tmp_path / "mcts.rrd"
     out = tmp_path / "out"

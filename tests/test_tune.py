@@ -71,6 +71,7 @@ def iteration_episodes(db) -> dict[int, list[tuple]]:
     return out
 
 
+@pytest.mark.slow  # the tuned fixture, 33 s: three tuning commands
 def test_each_iteration_stores_its_candidates_times_trials(tuned):
     tuning = load_tuning(tuned["spec"])
     episodes = iteration_episodes(tuned["db"])
@@ -94,6 +95,7 @@ def test_each_iteration_stores_its_candidates_times_trials(tuned):
     )
 
 
+@pytest.mark.slow  # the tuned fixture
 def test_raising_the_limit_continues_and_a_rerun_computes_nothing(tuned):
     first, second, third = tuned["runs"]
     assert "8 episodes (0 already stored, 8 run" in first.stdout
@@ -107,6 +109,7 @@ def test_raising_the_limit_continues_and_a_rerun_computes_nothing(tuned):
         assert line in third.stderr
 
 
+@pytest.mark.slow  # the tuned fixture
 def test_tuned_fields_load_in_run_and_in_a_sweep_spec(tuned):
     folder, out = tuned["folder"], tuned["out"]
     fields = tomllib.loads(out.read_text())
@@ -128,6 +131,7 @@ def test_tuned_fields_load_in_run_and_in_a_sweep_spec(tuned):
     assert condition.tree_exploration == fields["tree_exploration"]
 
 
+@pytest.mark.slow  # the tuned fixture
 def test_the_report_has_one_tuning_section_with_its_figure(tuned):
     report = tuned["folder"] / "report"
     paths = write_report(tuned["db"], report)
