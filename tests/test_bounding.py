@@ -165,6 +165,7 @@ def test_with_the_heuristic_fewer_steps_leave_the_bound():
     assert fractions[True] < fractions[False], fractions
 
 
+@pytest.mark.slow  # 23-61 s: the command compiles the bounded search (uncacheable) afresh
 def test_the_command_line_turns_the_heuristic_on(tmp_path):
     out = tmp_path / "run"
     done = dualctrl("run", "--planner", "mcts", "--bound", "4.5", "--confidence", "0.9",
