@@ -42,16 +42,21 @@ process_noise = [0.005, 0.03]
 """
 
 
-@pytest.fixture(scope="module")
-def store_path(tmp_path_factory):
-    """A real results store: a tiny sweep run on one worker process."""
-    folder = tmp_path_factory.mktemp("store")
-    (folder / "tiny.toml").write_text(SPEC)
+def swept_store(folder, spec: str, episodes: int):
+    """A real results store in ``folder``: the sweep ``spec`` run on one worker process,
+    which must store ``episodes`` episodes and fail none."""
+    (folder / "tiny.toml").write_text(spec)
     db = folder / "results.sqlite"
     with ResultsStore(db) as store:
         outcome = run_sweep(load_spec(folder / "tiny.toml"), store, workers=1, progress=False)
-    assert outcome.stored == 12 and not outcome.failures
+    assert outcome.stored == episodes and not outcome.failures
     return db
+
+
+@pytest.fixture(scope="module")
+def store_path(tmp_path_factory):
+    """A real results store: a tiny sweep run on one worker process."""
+    return swept_store(tmp_path_factory.mktemp("store"), SPEC, 12)
 
 
 @pytest.fixture(scope="module")

@@ -2,19 +2,17 @@
 known distributions, the per-step scale against sums / steps, and the new files of a report
 on a real (tiny) sweep."""
 
-import csv
 import time
 
 import numpy as np
 import pytest
 from scipy import stats
+from test_report import read_csv, swept_store
 
 from dualctrl_sim.experiments.report import robust, write_report
 from dualctrl_sim.experiments.report.base import load_sweeps
 from dualctrl_sim.experiments.report.scores import POOLED, ROBUST_CSV
-from dualctrl_sim.experiments.spec import load_spec
 from dualctrl_sim.experiments.store import ResultsStore
-from dualctrl_sim.experiments.sweep import run_sweep
 
 SPEC = """
 [sweep]
@@ -213,23 +211,12 @@ def test_bootstrap_is_vectorised():
 @pytest.fixture(scope="module")
 def store_path(tmp_path_factory):
     """A real results store: a tiny sweep whose conditions differ in their steps."""
-    folder = tmp_path_factory.mktemp("store")
-    (folder / "tiny.toml").write_text(SPEC)
-    db = folder / "results.sqlite"
-    with ResultsStore(db) as store:
-        outcome = run_sweep(load_spec(folder / "tiny.toml"), store, workers=1, progress=False)
-    assert outcome.stored == 16 and not outcome.failures
-    return db
+    return swept_store(tmp_path_factory.mktemp("store"), SPEC, 16)
 
 
 @pytest.fixture(scope="module")
 def report(store_path, tmp_path_factory):
     return write_report(store_path, tmp_path_factory.mktemp("report"))
-
-
-def read_csv(path):
-    with path.open(newline="") as fh:
-        return list(csv.DictReader(fh))
 
 
 def test_per_step_scale_is_the_sum_over_the_scenario_steps(store_path):
