@@ -84,12 +84,16 @@ def _seeded_draws(seed: int, stratum: int, size: int, resamples: int) -> np.ndar
     the same matrix whether it was kept or is drawn again."""
     if size * resamples <= CACHED_DRAWS:
         return _kept_draws(seed, stratum, size, resamples)
+    return _fresh_draws(seed, stratum, size, resamples)
+
+
+def _fresh_draws(seed: int, stratum: int, size: int, resamples: int) -> np.ndarray:
     return np.random.default_rng([seed, stratum]).integers(0, size, (resamples, size))
 
 
 @lru_cache(maxsize=32)
 def _kept_draws(seed: int, stratum: int, size: int, resamples: int) -> np.ndarray:
-    draws = np.random.default_rng([seed, stratum]).integers(0, size, (resamples, size))
+    draws = _fresh_draws(seed, stratum, size, resamples)
     draws.flags.writeable = False
     return draws
 
