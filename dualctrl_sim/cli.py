@@ -25,7 +25,7 @@ from tqdm import tqdm
 from dualctrl_sim.domains import Choice
 from dualctrl_sim.episode_log import PlannerFault
 from dualctrl_sim.experiments import commands as experiment_commands
-from dualctrl_sim.experiments import tune_cli
+from dualctrl_sim.experiments import estimators_cli, tune_cli
 from dualctrl_sim.model import REWARD_PRESETS
 from dualctrl_sim.scenario import (
     FIELDS,
@@ -148,6 +148,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     experiment_commands.add_parsers(sub)
     tune_cli.add_parser(sub)
+    estimators_cli.add_parser(sub)
 
     bench = sub.add_parser("bench", help="micro-benchmarks of the UKF, MPC and model")
     bench.add_argument("--json", type=Path, help="also write the results as a flat JSON object")
@@ -277,7 +278,8 @@ def _print_summary(summary: dict[str, Any], paths: dict[str, Path]) -> None:
         f"final position error  {summary['final_position_error']:.3f} m   "
         f"final speed {summary['final_speed']:.3f} m/s",
         "final |param error|   " + "  ".join(f"{k} {v:.3f}" for k, v in err.items()),
-        f"UKF diverged          {summary['ukf_diverged']} (max statistic "
+        f"{summary['scenario']['estimator'].upper() + ' diverged':<22}{summary['ukf_diverged']} "
+        "(max statistic "
         f"{summary['ukf_divergence_stat_max']:.1f} sigma; parameters alone "
         f"{summary['ukf_param_divergence_stat_max']:.1f} sigma; "
         f"{summary['ukf_repairs']} PD repairs)",
@@ -498,6 +500,7 @@ def main(argv: list[str] | None = None) -> int:
             "stress": experiment_commands.stress_command,
             "report": experiment_commands.report_command,
             "tune": tune_cli.tune_command,
+            "estimators": estimators_cli.estimators_command,
         }
         code = commands[args.command](args)
     except ConfigError as exc:

@@ -39,6 +39,7 @@ import gymnasium
 import numpy as np
 
 from dualctrl_sim.episode import episode_streams
+from dualctrl_sim.estimators import make_estimator
 from dualctrl_sim.model import N_INPUT, reward_compiled
 from dualctrl_sim.observation import (
     belief_view,
@@ -125,6 +126,7 @@ class BoxPushEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         self._xi = np.zeros(0)
         self._observation = no_measurement(scenario)
         self.prior: GaussianBelief | None = None
+        self.estimator_rng = np.random.default_rng(0)  # the episode's estimator stream
 
     # -- the Gymnasium API -----------------------------------------------------------------
 
@@ -141,6 +143,7 @@ class BoxPushEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         episode = self._episode_option(options or {})
         self._next_episode = episode + 1
         rngs = episode_streams(self._seed, episode)
+        self.estimator_rng = rngs["estimator"]
         initial = self.scenario.draw_initial_hyperstate(rngs["initial"])
         self.prior = self.scenario.initial_belief(initial, rngs["initial"])
         self._world.reset(rngs["truth"], initial)
@@ -229,7 +232,8 @@ class BoxPushEnv(gymnasium.Env[np.ndarray, np.ndarray]):
 
 
 class BeliefObservation(gymnasium.Wrapper, gymnasium.utils.RecordConstructorArgs):
-    """Runs the benchmark's filter (``Scenario.make_ukf``) beside a ``BoxPushEnv``, from the
+    """Runs the benchmark's estimator (the scenario's, ``estimators.make_estimator``) beside a
+    ``BoxPushEnv``, from the
     prior the env drew at reset, updated with each step's applied input and measurement,
     and appends the belief to the observation (the ``belief`` view: measurement, mean,
     standard deviations). ``belief`` is the current belief, what a planner would decide on;
@@ -243,7 +247,7 @@ class BeliefObservation(gymnasium.Wrapper, gymnasium.utils.RecordConstructorArgs
         if not isinstance(base, BoxPushEnv):
             raise ConfigError(f"BeliefObservation wraps a {ENV_ID} env, not {type(base).__name__}")
         self._base = base
-        self._filter = base.scenario.make_ukf()
+        self._filter = make_estimator(base.scenario)
         self.observation_space = view_space(base.scenario, "belief")
         self.observation_names = view_names(base.scenario, "belief")
         self.belief: GaussianBelief | None = None
@@ -254,6 +258,7 @@ class BeliefObservation(gymnasium.Wrapper, gymnasium.utils.RecordConstructorArgs
         """Reset the env; the belief starts at its prior."""
         observation, info = self.env.reset(seed=seed, options=options)
         self.belief = self._base.prior
+        self._filter.start(self.belief, self._base.estimator_rng)
         return belief_view(observation, self.belief), info
 
     def step(

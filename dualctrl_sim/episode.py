@@ -1,4 +1,5 @@
-"""Algorithm 1 of the paper: policy -> truth -> observation -> UKF, for one episode.
+"""Algorithm 1 of the paper: policy -> truth -> observation -> estimator (the UKF by
+default), for one episode.
 
 Randomness: the episode's streams derive from ``SeedSequence(seed, spawn_key=(episode,))``:
 initial conditions, truth noise and planner noise are separate children, so changing the
@@ -12,13 +13,15 @@ from collections.abc import Callable, Collection
 import numpy as np
 
 from dualctrl_sim.episode_log import EpisodeLog, decide, interrupted
+from dualctrl_sim.estimators import make_estimator
 from dualctrl_sim.policies import PolicySetup
 from dualctrl_sim.results import EpisodeResult
 from dualctrl_sim.scenario import Scenario
 from dualctrl_sim.truth import make_truth
 from planners.base import ObservingPlanner, Planner, TreePlanner
 
-STREAMS = ("initial", "truth", "planner")
+# A stream added later goes last: the children before it stay as they were.
+STREAMS = ("initial", "truth", "planner", "estimator")
 
 
 def episode_streams(seed: int, episode: int) -> dict[str, np.random.Generator]:
@@ -63,10 +66,11 @@ def _run_episode(
     """``run_episode``'s episode: Algorithm 1."""
     rngs = episode_streams(scenario.seed, episode)
     world = make_truth(scenario)
-    estimator = scenario.make_ukf(noise_factor=policy.filter_noise_factor)
+    estimator = make_estimator(scenario, noise_factor=policy.filter_noise_factor)
     initial = scenario.draw_initial_hyperstate(rngs["initial"])
     belief = scenario.initial_belief(initial, rngs["initial"])
     world.reset(rngs["truth"], initial)
+    estimator.start(belief, rngs["estimator"])
     policy.planner.reset()
     log = EpisodeLog(scenario, policy.name, episode)
     log.start(world.state(), belief)

@@ -12,7 +12,7 @@ import numpy as np
 from dualctrl_sim.model import N_HYPER, N_INPUT, N_STATE, reward_compiled
 from dualctrl_sim.results import EpisodeResult
 from dualctrl_sim.scenario import Scenario
-from dualctrl_sim.ukf import UKFStep, divergence_statistic
+from dualctrl_sim.ukf import FilterStep, divergence_statistic
 from planners.base import GaussianBelief, Planner
 
 
@@ -99,7 +99,7 @@ class EpisodeLog:
         self._state(0, true_hyperstate, belief)
 
     def record(
-        self, decision: Decision, observation: np.ndarray, filtered: UKFStep,
+        self, decision: Decision, observation: np.ndarray, filtered: FilterStep,
         true_hyperstate: np.ndarray,
     ) -> None:  # fmt: skip
         """One step: its decision, the observation it produced, the filter's step on it and

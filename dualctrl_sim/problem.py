@@ -1,7 +1,8 @@
 """The box-pushing problem behind the planner protocols of ``planners/base.py``.
 
-It is the belief MDP of the paper (states are UKF beliefs over the hyperstate; the generative
-model samples a hyperstate, propagates it with process noise, observes it and runs the UKF)
+It is the belief MDP of the paper (states are Gaussian beliefs over the hyperstate; the
+generative model samples a hyperstate, propagates it with process noise, observes it and
+runs the filter: the UKF, or the scenario's Gaussian estimator)
 and, for MPC, the linear model with L1 cost at an estimate.
 """
 
@@ -12,6 +13,8 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
+from dualctrl_sim.ekf import ekf_step
+from dualctrl_sim.iukf import iukf_step
 from dualctrl_sim.model import (
     N_HYPER,
     N_STATE,
@@ -27,7 +30,14 @@ from dualctrl_sim.model import (
 )
 from dualctrl_sim.noise import drift_into
 from dualctrl_sim.scenario import Scenario
-from dualctrl_sim.ukf import FilterModel, cholesky_lower_into, factor_or_repair, ukf_step
+from dualctrl_sim.ukf import (
+    BEFORE,
+    FilterModel,
+    cholesky_lower_into,
+    factor_or_repair,
+    timing_flag,
+    ukf_step,
+)
 from planners.base import GaussianBelief, LinearL1Model, TreeModel
 
 
@@ -44,13 +54,14 @@ def _simulated_observation(
     upper: np.ndarray,
     discretisation: int,
     channels: np.ndarray,
+    timing: int,
 ) -> np.ndarray:
     """The observation of one simulated step from ``N(mean, cov)``: a hyperstate drawn from
     the belief (parameters truncated), stepped by ``f`` (as ``discretisation`` says),
     perturbed by the process noise (parameters truncated again) and observed by the measured
-    ``channels`` of ``h`` with sensor noise; ``normals`` holds the standard normal draws in
-    that order (``noise_size`` of them). A covariance that is not positive definite is
-    sampled through its repaired copy."""
+    ``channels`` of ``h`` with sensor noise, after the step or before it as ``timing`` says;
+    ``normals`` holds the standard normal draws in that order (``noise_size`` of them). A
+    covariance that is not positive definite is sampled through its repaired copy."""
     n = mean.shape[0]
     chol = np.empty((n, n))
     if not cholesky_lower_into(cov, chol):
@@ -60,9 +71,12 @@ def _simulated_observation(
         for j in range(i + 1):
             xi[i] += chol[i, j] * normals[j]
     clip_parameters_into(xi, lower, upper)
-    nxt = step_compiled(xi, u, dt, discretisation)
-    drift_into(nxt, noise_std, normals[n : 2 * n], lower, upper)
-    full = h_compiled(nxt, u)
+    if timing == BEFORE:
+        full = h_compiled(xi, u)
+    else:
+        nxt = step_compiled(xi, u, dt, discretisation)
+        drift_into(nxt, noise_std, normals[n : 2 * n], lower, upper)
+        full = h_compiled(nxt, u)
     z = np.empty(channels.shape[0])
     for k in range(z.shape[0]):
         z[k] = full[channels[k]] + meas_std[k] * normals[2 * n + k]
@@ -79,9 +93,10 @@ class PushData(NamedTuple):
     """What the compiled kernels of the push need: the step, the noise standard
     deviations of the generative model, the parameter bounds, the UKF's noise and weights,
     the reward weights, the input bound, the terminal covariance trace, the model's
-    discretisation (``EULER`` or ``ZOH``), the measured channels of ``h`` and whether a
-    belief's reward is the reward's expectation over the belief (else its value at the
-    mean, the paper's)."""
+    discretisation (``EULER`` or ``ZOH``), the measured channels of ``h``, the measurement's
+    timing (``AFTER`` or ``BEFORE`` the step), the iterated UKF's iterations and line
+    search, and whether a belief's reward is the reward's expectation over the belief (else
+    its value at the mean, the paper's)."""
 
     dt: float
     noise_std: np.ndarray
@@ -99,6 +114,9 @@ class PushData(NamedTuple):
     terminal_trace: float
     discretisation: int
     channels: np.ndarray
+    timing: int
+    iterations: int
+    line_search: bool
     expected_reward: bool
 
 
@@ -108,13 +126,45 @@ def _generate(d, mean, cov, u, normals):
     ``noise_size`` standard normals given), and R(b.mean, u)."""
     z = _simulated_observation(
         mean, cov, u, normals, d.dt, d.noise_std, d.meas_std, d.lower, d.upper,
-        d.discretisation, d.channels,
+        d.discretisation, d.channels, d.timing,
     )  # fmt: skip
-    new_mean, new_cov, _ = ukf_step(
+    new_mean, new_cov, _, _ = ukf_step(
         mean, cov, u, z, d.dt, d.q, d.r, d.wm, d.wc, d.gamma, d.lower, d.upper,
-        d.discretisation, d.channels,
+        d.discretisation, d.channels, d.timing,
     )  # fmt: skip
     return new_mean, new_cov, _reward(d, mean, cov, u)
+
+
+@njit(cache=True)
+def _generate_iukf(d, mean, cov, u, normals):
+    """``_generate`` with the iterated UKF's update."""
+    z = _simulated_observation(
+        mean, cov, u, normals, d.dt, d.noise_std, d.meas_std, d.lower, d.upper,
+        d.discretisation, d.channels, d.timing,
+    )  # fmt: skip
+    new_mean, new_cov, _, _ = iukf_step(
+        mean, cov, u, z, d.dt, d.q, d.r, d.wm, d.wc, d.gamma, d.lower, d.upper,
+        d.discretisation, d.channels, d.timing, d.iterations, d.line_search,
+    )  # fmt: skip
+    return new_mean, new_cov, _reward(d, mean, cov, u)
+
+
+@njit(cache=True)
+def _generate_ekf(d, mean, cov, u, normals):
+    """``_generate`` with the EKF's update."""
+    z = _simulated_observation(
+        mean, cov, u, normals, d.dt, d.noise_std, d.meas_std, d.lower, d.upper,
+        d.discretisation, d.channels, d.timing,
+    )  # fmt: skip
+    new_mean, new_cov, _, _ = ekf_step(
+        mean, cov, u, z, d.dt, d.q, d.r, d.lower, d.upper, d.channels, d.timing
+    )
+    return new_mean, new_cov, _reward(d, mean, cov, u)
+
+
+# The belief update of the generative model, by the scenario's estimator: the same filter
+# where it is a Gaussian one, the UKF on the particle filter's Gaussian fits.
+GENERATORS = {"ukf": _generate, "iukf": _generate_iukf, "ekf": _generate_ekf, "pf": _generate}
 
 
 @njit(cache=True)
@@ -156,8 +206,9 @@ class BoxPushProblem:
 
     Its generative model assumes what ``filter_model`` says (by default the scenario's own
     filter model): the same noise, bounds, sigma points and discretisation as the episode's
-    filter. Tree search always steps beliefs with the compiled UKF, whatever the scenario's
-    ``ukf_backend`` (which applies to the episode's filter).
+    filter. Tree search steps beliefs with the compiled kernel of the scenario's estimator
+    (the UKF's for ``ukf``, whatever its ``ukf_backend``, and for ``pf``, whose tree holds
+    Gaussian beliefs; the iterated UKF's for ``iukf``; the EKF's for ``ekf``).
     """
 
     def __init__(self, scenario: Scenario, filter_model: FilterModel | None = None) -> None:
@@ -175,14 +226,17 @@ class BoxPushProblem:
             q, r, wm, wc, float(gamma), scenario.reward_weights.state_vector(),
             scenario.reward_weights.input_vector(), scenario.u_bound,
             float(scenario.terminal_cov_trace), discretisation_flag(f.discretisation),
-            np.array(f.channels, dtype=np.int64), scenario.belief_reward == "expected",
+            np.array(f.channels, dtype=np.int64), timing_flag(f.measurement_timing),
+            scenario.iukf_iterations, scenario.iukf_line_search,
+            scenario.belief_reward == "expected",
         )  # fmt: skip
         self.noise_size = noise_size(len(f.channels))
+        self._generator = GENERATORS[scenario.estimator]
 
     def tree_model(self) -> TreeModel:
         """The belief MDP as the compiled tree search takes it."""
         return TreeModel(
-            self._data, _generate, _propagate, _is_terminal, _reward, _linearise,
+            self._data, self._generator, _propagate, _is_terminal, _reward, _linearise,
             self.u_low, self.u_high, self.noise_size,
         )  # fmt: skip
 
@@ -201,7 +255,9 @@ class BoxPushProblem:
         """G(b, u): sample a hyperstate from b, step it with process noise, observe it with the
         filter's measurement noise, and update b with the UKF; the reward is R(b.mean, u)."""
         normals = rng.standard_normal(self.noise_size)
-        mean, cov, r = _generate(self._data, belief.mean, belief.cov, np.asarray(u, float), normals)
+        mean, cov, r = self._generator(
+            self._data, belief.mean, belief.cov, np.asarray(u, float), normals
+        )
         return GaussianBelief(mean, cov), r
 
     def propagate_mean(self, belief: GaussianBelief, u: np.ndarray) -> GaussianBelief:

@@ -33,7 +33,7 @@ from dualctrl_sim.model import (
     SENSOR_SETS,
     RewardWeights,
 )
-from dualctrl_sim.ukf import BACKENDS, UKF, FilterModel, UKFSettings
+from dualctrl_sim.ukf import BACKENDS, MEASUREMENT_TIMINGS, UKF, FilterModel, UKFSettings
 from planners.base import GaussianBelief
 from planners.rollout import RolloutSettings
 from planners.tree_search import (
@@ -59,6 +59,7 @@ INITIAL_DRAWS = ("truth", "estimate")
 BOUND_FALLBACKS = ("last", "smallest")  # planners.bounding.FALLBACKS
 BELIEF_REWARDS = ("mean", "expected")
 MPC_SOLVERS = ("simplex", "osqp")
+ESTIMATORS = ("ukf", "iukf", "ekf", "pf")  # dualctrl_sim.estimators.ESTIMATORS
 # An episode keeps (steps + 1) 11 x 11 covariances and more per step: this many steps
 # take about 100 MB, which every machine the benchmark runs on can hold.
 MAX_STEPS = 100_000
@@ -182,6 +183,36 @@ class Scenario:
         10, Integer(1, MAX_STEPS), "success: how many final steps the goal region is held"
     )
     filter_meas_noise: float = setting(1e-6, _POSITIVE, "the filter's measurement noise variance R")
+    measurement_timing: str = setting(
+        "after", Choice(MEASUREMENT_TIMINGS),
+        "when the robot measures, for the truth, the filter and the tree alike: the state after "
+        "the step, h(xi_t+1, u_t) (the paper's Algorithm 1), or before it, h(xi_t, u_t) (the "
+        "authors' code)",
+        option="measurement_timing", group="world",
+    )  # fmt: skip
+    estimator: str = setting(
+        "ukf", Choice(ESTIMATORS),
+        "the episode's estimator of the hyperstate, and the tree's where it can be (docs/"
+        "estimators.md): the paper's UKF, an iterated UKF, an EKF or a particle filter",
+        option="estimator", group="episode",
+    )  # fmt: skip
+    iukf_iterations: int = setting(
+        5, Integer(1, 100), "iukf: iterations of the posterior linearisation per update"
+    )
+    iukf_line_search: bool = setting(
+        True, Flag(),
+        "iukf: damp each iteration by a line search on the posterior cost (off: the plain "
+        "iterated posterior linearisation)",
+    )  # fmt: skip
+    pf_particles: int = setting(1000, Integer(10, 1_000_000), "pf: the number of particles")
+    pf_shrinkage: float = setting(
+        0.98, Real(0.0, 1.0, low_open=True, high_open=True),
+        "pf: Liu-West's shrinkage a of the parameters toward their mean at each resampling "
+        "(the kernel's variance is 1 - a^2 times theirs)",
+    )  # fmt: skip
+    pf_resample_threshold: float = setting(
+        0.5, _UNIT, "pf: resample when the effective sample size falls below this share of N"
+    )
     reward_position: float = setting(
         REWARD_PRESETS["code"][0], _NON_NEGATIVE,
         "reward weight on |position| and |angle| (the authors' code: 50)",
@@ -467,6 +498,7 @@ class Scenario:
             UKFSettings(self.ukf_alpha, self.ukf_beta, self.ukf_kappa),
             self.discretisation,
             self.channels,
+            self.measurement_timing,
         )
 
     def make_ukf(self, backend: str | None = None, noise_factor: float = 1.0) -> UKF:
@@ -618,6 +650,20 @@ def _validate(s: Scenario) -> None:
         raise ConfigError(
             "mujoco_grip_timeconst needs mujoco_pusher_mass > 0 (a compliant grip holds a "
             "pusher body of its own)"
+        )
+    if s.ukf_backend == "filterpy" and s.measurement_timing != "after":
+        raise ConfigError(
+            "ukf_backend 'filterpy' measures after the step only; use the fast UKF with "
+            "measurement_timing 'before'"
+        )
+    if s.ukf_backend == "filterpy" and s.estimator != "ukf":
+        raise ConfigError(
+            f"ukf_backend 'filterpy' is a UKF; it cannot run estimator {s.estimator!r}"
+        )
+    if s.estimator == "ekf" and s.discretisation != "euler":
+        raise ConfigError(
+            "estimator 'ekf' has the Jacobians of the Euler step only; use discretisation "
+            "'euler' or another estimator"
         )
     if s.rollout_uniform >= s.rollout_candidates:
         raise ConfigError(

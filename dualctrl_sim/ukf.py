@@ -13,6 +13,12 @@ measurement update), and both
   (eigenvalues floored) when its Cholesky factorisation fails; repairs are counted.
 
 The last two steps are one compiled function shared by the backends.
+
+The measurement's timing (``MEASUREMENT_TIMINGS``) is the filter model's: ``after`` (the
+paper's Algorithm 1) observes the stepped state, ``h(xi_{t+1}, u_t)``, so the update redraws
+sigma points from the prediction; ``before`` (the authors' ``Sim.jl``) observes the state the
+input acted on, ``h(xi_t, u_t)``, so ``h`` is applied to the prior's sigma points and the
+gain comes from their joint spread with ``f`` of the same points (the authors' ``UKF.jl``).
 """
 
 from __future__ import annotations
@@ -45,6 +51,19 @@ PD_REPAIR_ABSOLUTE_FLOOR = 1e-12
 # The paper's divergence criterion: an eigen-rotated error beyond this many sigmas.
 DIVERGENCE_SIGMAS = 5.0
 BACKENDS = ("fast", "filterpy")
+# When the measurement is taken: of the state after the step (the paper) or before it (the
+# authors' code); a name's index is the flag the kernels take.
+MEASUREMENT_TIMINGS = ("after", "before")
+AFTER, BEFORE = range(2)
+
+
+def timing_flag(name: str) -> int:
+    """The kernels' flag (``AFTER`` or ``BEFORE``) of a timing in ``MEASUREMENT_TIMINGS``."""
+    if name not in MEASUREMENT_TIMINGS:
+        raise ValueError(
+            f"unknown measurement timing {name!r}; choose from {list(MEASUREMENT_TIMINGS)}"
+        )
+    return MEASUREMENT_TIMINGS.index(name)
 
 
 @dataclass(frozen=True)
@@ -70,9 +89,10 @@ class FilterModel:
     """What a filter of the hyperstate assumes, explicitly: the step ``dt`` and the model's
     ``discretisation`` (one of ``model.DISCRETISATIONS``), the additive process and
     measurement noise covariances (``meas_cov`` over the measured channels), the
-    parameters' truncation bounds, the sigma points and which ``channels`` of ``h`` (indices
-    into ``model.OBS_NAMES``) are measured. The episode's filter and the belief MDP's
-    generative model are built from the same one."""
+    parameters' truncation bounds, the sigma points, which ``channels`` of ``h`` (indices
+    into ``model.OBS_NAMES``) are measured and when (``measurement_timing``, one of
+    ``MEASUREMENT_TIMINGS``). The episode's filter and the belief MDP's generative model are
+    built from the same one."""
 
     dt: float
     process_cov: np.ndarray
@@ -82,13 +102,19 @@ class FilterModel:
     sigma_points: UKFSettings = UKFSettings()
     discretisation: str = "euler"
     channels: tuple[int, ...] = tuple(range(N_OBS))
+    measurement_timing: str = "after"
 
 
-class UKFStep(NamedTuple):
-    """One filter step's result."""
+class FilterStep(NamedTuple):
+    """One filter step's result: the new belief, the covariance repairs it needed, the
+    normalised innovation squared of its measurement (``nu' S^-1 nu``; NaN where the filter
+    has no Gaussian innovation) and, for a particle filter, the effective sample size
+    before resampling (NaN otherwise)."""
 
     belief: GaussianBelief
     repairs: int
+    nis: float = math.nan
+    ess: float = math.nan
 
 
 # ----------------------------------------------------------------------------------------
@@ -116,6 +142,32 @@ def cholesky_lower_into(a: np.ndarray, out: np.ndarray) -> bool:
         for i in range(j):
             out[i, j] = 0.0
     return True
+
+
+@njit(cache=True, error_model="numpy")
+def matmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a @ b`` by hand loops (for these sizes faster than numba's BLAS call)."""
+    out = np.zeros((a.shape[0], b.shape[1]))
+    for i in range(a.shape[0]):
+        for k in range(a.shape[1]):
+            v = a[i, k]
+            if v != 0.0:
+                for j in range(b.shape[1]):
+                    out[i, j] += v * b[k, j]
+    return out
+
+
+@njit(cache=True, error_model="numpy")
+def matmul_transposed(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a @ b.T`` by hand loops."""
+    out = np.empty((a.shape[0], b.shape[0]))
+    for i in range(a.shape[0]):
+        for j in range(b.shape[0]):
+            s = 0.0
+            for k in range(a.shape[1]):
+                s += a[i, k] * b[j, k]
+            out[i, j] = s
+    return out
 
 
 @njit(cache=True)
@@ -175,9 +227,7 @@ def finalise_belief(mean: np.ndarray, cov: np.ndarray, lower: np.ndarray, upper:
 
 
 @njit(cache=True, error_model="numpy")
-def _sigma_points_into(
-    mean: np.ndarray, chol: np.ndarray, gamma: float, sigmas: np.ndarray
-) -> None:
+def sigma_points_into(mean: np.ndarray, chol: np.ndarray, gamma: float, sigmas: np.ndarray) -> None:
     n = mean.shape[0]
     for k in range(n):
         sigmas[0, k] = mean[k]
@@ -189,7 +239,7 @@ def _sigma_points_into(
 
 
 @njit(cache=True, error_model="numpy")
-def _weighted_mean(points: np.ndarray, w: np.ndarray) -> np.ndarray:
+def weighted_mean(points: np.ndarray, w: np.ndarray) -> np.ndarray:
     out = np.zeros(points.shape[1])
     for i in range(points.shape[0]):
         for k in range(points.shape[1]):
@@ -198,7 +248,7 @@ def _weighted_mean(points: np.ndarray, w: np.ndarray) -> np.ndarray:
 
 
 @njit(cache=True, error_model="numpy")
-def _deviations_into(
+def deviations_into(
     points: np.ndarray, centre: np.ndarray, w: np.ndarray, dev: np.ndarray, wdev: np.ndarray
 ) -> None:
     """Deviations from ``centre``, stored transposed (component-major) for fast reductions."""
@@ -210,7 +260,7 @@ def _deviations_into(
 
 
 @njit(cache=True, error_model="numpy")
-def _weighted_outer_into(
+def weighted_outer_into(
     wdev_a: np.ndarray, dev_b: np.ndarray, out: np.ndarray, symmetric: bool
 ) -> None:
     """``out[a, b] = sum_i wdev_a[a, i] dev_b[b, i]`` (a weighted covariance); when the
@@ -226,7 +276,7 @@ def _weighted_outer_into(
 
 
 @njit(cache=True, error_model="numpy")
-def _map_sigma_points(
+def map_sigma_points(
     sig: np.ndarray,
     u: np.ndarray,
     dt: float,
@@ -284,11 +334,13 @@ def ukf_step(
     upper: np.ndarray,
     discretisation: int,
     channels: np.ndarray,
-) -> tuple[np.ndarray, np.ndarray, int]:
+    timing: int,
+) -> tuple[np.ndarray, np.ndarray, int, float]:
     """One UKF predict + update, the model stepped by ``discretisation`` (``EULER`` or
-    ``ZOH``), ``z`` the measured ``channels`` of ``h`` (indices into its 9): the new mean,
-    covariance and the number of repairs. The inputs are not modified (a non-PD ``cov`` is
-    repaired on a copy)."""
+    ``ZOH``), ``z`` the measured ``channels`` of ``h`` (indices into its 9) taken as
+    ``timing`` says (``AFTER`` or ``BEFORE`` the step): the new mean, covariance, the number
+    of repairs and the normalised innovation squared. The inputs are not modified (a non-PD
+    ``cov`` is repaired on a copy)."""
     n = mean.shape[0]
     nz = z.shape[0]
     ns = 2 * n + 1
@@ -302,41 +354,62 @@ def ukf_step(
     # constant, so the Euler path compiles as it would without the choice).
     if not cholesky_lower_into(cov, chol):
         repairs += factor_or_repair(cov.copy(), chol)
-    _sigma_points_into(mean, chol, gamma, sig)
+    sigma_points_into(mean, chol, gamma, sig)
     if discretisation == ZOH:
-        _map_sigma_points(sig, u, dt, lower, upper, False, ZOH, channels, sig_f)
+        map_sigma_points(sig, u, dt, lower, upper, False, ZOH, channels, sig_f)
     else:
-        _map_sigma_points(sig, u, dt, lower, upper, False, EULER, channels, sig_f)
-    x_pred = _weighted_mean(sig_f, wm)
+        map_sigma_points(sig, u, dt, lower, upper, False, EULER, channels, sig_f)
+    x_pred = weighted_mean(sig_f, wm)
     dev_x = np.empty((n, ns))
     wdev_x = np.empty((n, ns))
-    _deviations_into(sig_f, x_pred, wc, dev_x, wdev_x)
+    deviations_into(sig_f, x_pred, wc, dev_x, wdev_x)
     p_pred = np.empty((n, n))
-    _weighted_outer_into(wdev_x, dev_x, p_pred, True)
+    weighted_outer_into(wdev_x, dev_x, p_pred, True)
     for a in range(n):
         for b in range(n):
             p_pred[a, b] += q[a, b]
 
-    # Update: redraw sigma points from the prediction and pass them through h.
-    repairs += factor_or_repair(p_pred, chol)
-    _sigma_points_into(x_pred, chol, gamma, sig)
-    _map_sigma_points(sig, u, dt, lower, upper, True, EULER, channels, sig_h)  # h: no step
-    z_pred = _weighted_mean(sig_h, wm)
+    # Update. After the step: redraw sigma points from the prediction and pass them through
+    # h. Before it: h of the prior's own sigma points, whose images under f are the
+    # deviations above (the process noise is independent of the measurement).
+    if timing == AFTER:
+        repairs += factor_or_repair(p_pred, chol)
+        sigma_points_into(x_pred, chol, gamma, sig)
+    map_sigma_points(sig, u, dt, lower, upper, True, EULER, channels, sig_h)  # h: no step
+    z_pred = weighted_mean(sig_h, wm)
     dev_z = np.empty((nz, ns))
     wdev_z = np.empty((nz, ns))
-    _deviations_into(sig_h, z_pred, wc, dev_z, wdev_z)
-    _deviations_into(sig, x_pred, wc, dev_x, wdev_x)
+    deviations_into(sig_h, z_pred, wc, dev_z, wdev_z)
+    if timing == AFTER:
+        deviations_into(sig, x_pred, wc, dev_x, wdev_x)
     s_mat = np.empty((nz, nz))
-    _weighted_outer_into(wdev_z, dev_z, s_mat, True)
+    weighted_outer_into(wdev_z, dev_z, s_mat, True)
     for a in range(nz):
         for b in range(nz):
             s_mat[a, b] += r[a, b]
     p_xz = np.empty((n, nz))
-    _weighted_outer_into(wdev_x, dev_z, p_xz, False)
+    weighted_outer_into(wdev_x, dev_z, p_xz, False)
+    innov = np.empty(nz)
+    for k in range(nz):
+        innov[k] = z[k] - z_pred[k]
+    out_mean, out_cov, gain_repairs, nis = kalman_gain_update(x_pred, p_pred, p_xz, s_mat, innov)
+    repairs += gain_repairs + finalise_belief(out_mean, out_cov, lower, upper)
+    return out_mean, out_cov, repairs, nis
 
+
+@njit(cache=True, error_model="numpy")
+def kalman_gain_update(
+    x_pred: np.ndarray, p_pred: np.ndarray, p_xz: np.ndarray, s_mat: np.ndarray, innov: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, int, float]:
+    """The Kalman update from a prediction, its cross-covariance with the measurement, the
+    innovation covariance ``S`` (repaired in place if not positive definite) and the
+    innovation: the new mean and covariance ``P - K S K^T``, the repairs (0 or 1) and the
+    normalised innovation squared ``nu' S^-1 nu``."""
+    n = x_pred.shape[0]
+    nz = innov.shape[0]
     # Gain K = Pxz S^-1 through the Cholesky factor of S (solve S K^T = Pxz^T).
     s_chol = np.empty((nz, nz))
-    repairs += factor_or_repair(s_mat, s_chol)
+    repairs = factor_or_repair(s_mat, s_chol)
     gain = np.empty((n, nz))
     y = np.empty(nz)
     for a in range(n):
@@ -350,12 +423,16 @@ def ukf_step(
             for j in range(k + 1, nz):
                 s -= s_chol[j, k] * gain[a, j]
             gain[a, k] = s / s_chol[k, k]
+    nis = 0.0
+    for k in range(nz):  # |L^-1 nu|^2
+        s = innov[k]
+        for j in range(k):
+            s -= s_chol[k, j] * y[j]
+        y[k] = s / s_chol[k, k]
+        nis += y[k] * y[k]
 
     out_mean = np.empty(n)
     out_cov = np.empty((n, n))
-    innov = np.empty(nz)
-    for k in range(nz):
-        innov[k] = z[k] - z_pred[k]
     for a in range(n):
         s = x_pred[a]
         for k in range(nz):
@@ -369,8 +446,7 @@ def ukf_step(
                 s -= gain[a, k] * p_xz[b, k]
             out_cov[a, b] = s
             out_cov[b, a] = s
-    repairs += finalise_belief(out_mean, out_cov, lower, upper)
-    return out_mean, out_cov, repairs
+    return out_mean, out_cov, repairs, nis
 
 
 @njit(cache=True)
@@ -420,24 +496,33 @@ class UKF:
                 "for the measured channels"
             )
         self.backend = backend
+        self.timing = timing_flag(model.measurement_timing)
+        if backend == "filterpy" and self.timing != AFTER:
+            raise ValueError(
+                "the filterpy UKF measures after the step only (measurement_timing 'after')"
+            )
         self.wm, self.wc, self.gamma = self.settings.weights(N_HYPER)
         self._filterpy = _make_filterpy_filter(self) if backend == "filterpy" else None
 
-    def step(self, belief: GaussianBelief, u: np.ndarray, z: np.ndarray) -> UKFStep:
+    def start(self, belief: GaussianBelief, rng: np.random.Generator) -> None:
+        """Nothing to set up: the UKF's belief is all of its state."""
+
+    def step(self, belief: GaussianBelief, u: np.ndarray, z: np.ndarray) -> FilterStep:
         """Predict with input ``u`` and update with the observation ``z`` it produced."""
         if self._filterpy is None:
-            mean, cov, repairs = ukf_step(
+            mean, cov, repairs, nis = ukf_step(
                 belief.mean, belief.cov, u, z, self.dt, self.q, self.r, self.wm, self.wc,
                 self.gamma, self.lower, self.upper, self._discretisation_flag, self.channels,
+                self.timing,
             )  # fmt: skip
-            return UKFStep(GaussianBelief(mean, cov), repairs)
+            return FilterStep(GaussianBelief(mean, cov), repairs, nis)
         return self._filterpy_step(
             np.array(belief.mean, dtype=float), np.array(belief.cov, dtype=float), u, z
         )
 
     def _filterpy_step(
         self, mean: np.ndarray, cov: np.ndarray, u: np.ndarray, z: np.ndarray
-    ) -> UKFStep:
+    ) -> FilterStep:
         repairs = factor_or_repair(cov, np.empty_like(cov))
         kf = self._filterpy
         kf.x = mean.copy()
@@ -447,7 +532,9 @@ class UKF:
         out_mean = np.array(kf.x, dtype=float)
         out_cov = np.array(kf.P, dtype=float)
         repairs += finalise_belief(out_mean, out_cov, self.lower, self.upper)
-        return UKFStep(GaussianBelief(out_mean, out_cov), repairs)
+        innov = np.asarray(kf.y, dtype=float)
+        nis = float(innov @ np.linalg.solve(np.asarray(kf.S, dtype=float), innov))
+        return FilterStep(GaussianBelief(out_mean, out_cov), repairs, nis)
 
 
 def _make_filterpy_filter(ukf: UKF):

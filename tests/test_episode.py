@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from dualctrl_sim.episode import episode_streams, run_episode
+from dualctrl_sim.episode import STREAMS, episode_streams, run_episode
 from dualctrl_sim.policies import PolicySetup, build_policy
 from dualctrl_sim.scenario import Scenario
 
@@ -39,7 +39,7 @@ def test_the_planner_does_not_change_the_worlds_draws():
     np.testing.assert_array_equal(a.true_hyperstate[0], b.true_hyperstate[0])
     np.testing.assert_array_equal(a.belief_mean[0], b.belief_mean[0])
     streams = episode_streams(5, 0)
-    assert len({id(g) for g in streams.values()}) == 3
+    assert len({id(g) for g in streams.values()}) == len(STREAMS)
 
 
 def test_mpc_is_on_average_no_better_than_the_oracle():

@@ -13,7 +13,8 @@ from dualctrl_sim.scenario import Scenario
 
 class LinearTruth:
     """``xi' = f(xi, u) + w`` (parameters truncated), observed through the measured
-    channels of ``h(xi', u)``."""
+    channels of ``h(xi', u)``, or of ``h(xi, u)`` when the scenario measures before the
+    step."""
 
     def __init__(self, scenario: Scenario) -> None:
         self._dt = scenario.dt
@@ -21,6 +22,7 @@ class LinearTruth:
         self._noise = HyperstateNoise.of_truth(scenario)
         self._meas_std = np.sqrt(scenario.meas_noise)
         self._channels = np.array(scenario.channels)
+        self._before = scenario.measurement_timing == "before"
         self._xi = np.zeros(11)
         self._rng = np.random.default_rng(0)
         self._sensor_rng = self._rng
@@ -34,11 +36,14 @@ class LinearTruth:
 
     def step(self, u: np.ndarray) -> np.ndarray:
         """One control period; the measured channels of ``h(xi', u)``, the new state's
-        observation."""
+        observation (of ``h(xi, u)``, the state the input acted on, when measured before)."""
         u = np.asarray(u, dtype=float)
+        if self._before:
+            z = h_compiled(self._xi, u)[self._channels]
         stepped = step_compiled(self._xi, u, self._dt, self._discretisation)
         self._xi = self._noise.perturb(stepped, self._rng)
-        z = h_compiled(self._xi, u)[self._channels]
+        if not self._before:
+            z = h_compiled(self._xi, u)[self._channels]
         if self._meas_std > 0.0:
             z += self._meas_std * self._sensor_rng.standard_normal(z.size)
         return z

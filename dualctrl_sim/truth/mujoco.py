@@ -5,7 +5,8 @@ In matched mode (every knob off) the scene is the paper's continuous-time physic
 acts at the contact point along the world axes (a site actuator with a world reference
 site), the viscous friction is the damping of the two slide joints, and the torque input
 acts on the hinge. The 9-d observation comes from the scene's sensors, read after the step
-with the input still applied, as the model's ``h(xi', u)``.
+with the input still applied, as the model's ``h(xi', u)`` (or, when the scenario measures
+before the step, read with the input applied to the state it acts on: ``h(xi, u)``).
 """
 
 from __future__ import annotations
@@ -115,6 +116,7 @@ class MujocoTruth:
         self._meas_std = math.sqrt(scenario.meas_noise)
         self._bias = scenario.mujoco_sensor_bias
         self._push_only = scenario.mujoco_push_only
+        self._before = scenario.measurement_timing == "before"
         self._rng = np.random.default_rng(0)
         self._sensor_rng = self._rng
         self._steps = 0
@@ -152,15 +154,20 @@ class MujocoTruth:
         mujoco.mj_forward(self.model, self.data)
 
     def step(self, u: np.ndarray) -> np.ndarray:
-        """Apply ``u`` for one control period; the sensors' view of the new state."""
+        """Apply ``u`` for one control period; the sensors' view of the new state (of the
+        state it acted on, when measured before the step)."""
         self.data.ctrl[:] = self._transmitted(np.asarray(u, dtype=float))
         self._steps += 1
+        if self._before:
+            mujoco.mj_forward(self.model, self.data)
+            z = self.data.sensordata[self._observed] + self._bias
         with _mujoco_warnings() as messages:
             mujoco.mj_step(self.model, self.data, nstep=self._substeps)
         self._check_stable(messages)
         self._write(self._noise.perturb(self.state(), self._rng))
         mujoco.mj_forward(self.model, self.data)
-        z = self.data.sensordata[self._observed] + self._bias
+        if not self._before:
+            z = self.data.sensordata[self._observed] + self._bias
         if self._meas_std > 0.0:
             z += self._meas_std * self._sensor_rng.standard_normal(z.size)
         return z

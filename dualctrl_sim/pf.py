@@ -1,0 +1,259 @@
+"""A bootstrap particle filter over the hyperstate, with Liu-West regularisation of the
+parameters.
+
+Each particle is propagated by the model with the filter's process noise (parameters
+truncated, as the worlds do) and weighted by the Gaussian likelihood of the measured
+channels under the filter's R. When the effective sample size falls below a share of N
+the cloud is resampled (systematic resampling) and, because static-ish parameters would
+otherwise collapse onto a few values, the parameters are moved by Liu and West's kernel:
+``theta_i <- a theta_i + (1 - a) theta_bar + sqrt(1 - a^2) chol(V) eps`` with ``theta_bar``
+and ``V`` the cloud's weighted mean and covariance, which keeps both. Measured before the
+step, the particles are weighted by ``h`` of the state the input acted on and then
+propagated.
+
+What the planners see is the cloud's Gaussian fit (weighted mean and covariance, the
+parameter means truncated and the covariance repaired like the UKF's). The filter keeps
+its cloud between steps; a step handed a belief other than the one it returned last (the
+episode's prior) starts a new cloud drawn from that belief. The tree's generative model
+steps its beliefs (Gaussian fits) with the UKF.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from dualctrl_sim.model import clip_parameters_into, discretisation_flag, h_compiled, step_compiled
+from dualctrl_sim.noise import drift_into
+from dualctrl_sim.ukf import (
+    AFTER,
+    FilterModel,
+    FilterStep,
+    cholesky_lower_into,
+    factor_or_repair,
+    finalise_belief,
+    timing_flag,
+)
+from planners.base import GaussianBelief
+
+N_RANDOM = 11 + 5  # standard normals per particle and step: process noise, Liu-West kernel
+
+
+@njit(cache=True, error_model="numpy")
+def _log_likelihoods(
+    particles: np.ndarray, u: np.ndarray, z: np.ndarray, r_diag: np.ndarray,
+    channels: np.ndarray, predicted: np.ndarray,
+) -> np.ndarray:  # fmt: skip
+    """Each particle's Gaussian log likelihood of ``z``; its predicted measurement into
+    ``predicted``."""
+    n_p = particles.shape[0]
+    out = np.empty(n_p)
+    for i in range(n_p):
+        full = h_compiled(particles[i], u)
+        s = 0.0
+        for k in range(channels.shape[0]):
+            v = full[channels[k]]
+            predicted[i, k] = v
+            d = z[k] - v
+            s += d * d / r_diag[k]
+        out[i] = -0.5 * s
+    return out
+
+
+@njit(cache=True, error_model="numpy")
+def _propagate(
+    particles: np.ndarray, u: np.ndarray, dt: float, std: np.ndarray, normals: np.ndarray,
+    lower: np.ndarray, upper: np.ndarray, discretisation: int,
+) -> None:  # fmt: skip
+    """Every particle stepped by ``f`` with process noise, its parameters truncated."""
+    for i in range(particles.shape[0]):
+        nxt = step_compiled(particles[i], u, dt, discretisation)
+        drift_into(nxt, std, normals[i, :11], lower, upper)
+        particles[i] = nxt
+
+
+@njit(cache=True, error_model="numpy")
+def _innovation_nis(
+    predicted: np.ndarray, weights: np.ndarray, z: np.ndarray, r_diag: np.ndarray
+) -> float:
+    """``nu' S^-1 nu`` of the cloud's predicted measurement (weighted mean and covariance
+    plus R): the Gaussian view of the particle filter's innovation."""
+    nz = z.shape[0]
+    mean = np.zeros(nz)
+    for i in range(predicted.shape[0]):
+        for k in range(nz):
+            mean[k] += weights[i] * predicted[i, k]
+    s_mat = np.zeros((nz, nz))
+    for i in range(predicted.shape[0]):
+        for a in range(nz):
+            da = predicted[i, a] - mean[a]
+            for b in range(a, nz):
+                s_mat[a, b] += weights[i] * da * (predicted[i, b] - mean[b])
+    for a in range(nz):
+        s_mat[a, a] += r_diag[a]
+        for b in range(a + 1, nz):
+            s_mat[b, a] = s_mat[a, b]
+    chol = np.empty((nz, nz))
+    factor_or_repair(s_mat, chol)
+    nis = 0.0
+    y = np.empty(nz)
+    for k in range(nz):
+        s = z[k] - mean[k]
+        for j in range(k):
+            s -= chol[k, j] * y[j]
+        y[k] = s / chol[k, k]
+        nis += y[k] * y[k]
+    return nis
+
+
+@njit(cache=True, error_model="numpy")
+def _weighted_moments(particles: np.ndarray, weights: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The cloud's weighted mean and covariance."""
+    n_p, n = particles.shape
+    mean = np.zeros(n)
+    for i in range(n_p):
+        for k in range(n):
+            mean[k] += weights[i] * particles[i, k]
+    cov = np.zeros((n, n))
+    for i in range(n_p):
+        for a in range(n):
+            da = particles[i, a] - mean[a]
+            for b in range(a, n):
+                cov[a, b] += weights[i] * da * (particles[i, b] - mean[b])
+    for a in range(n):
+        for b in range(a + 1, n):
+            cov[b, a] = cov[a, b]
+    return mean, cov
+
+
+@njit(cache=True, error_model="numpy")
+def _resample_liu_west(
+    particles: np.ndarray, weights: np.ndarray, offset: float, normals: np.ndarray,
+    shrinkage: float, lower: np.ndarray, upper: np.ndarray,
+) -> np.ndarray:  # fmt: skip
+    """Systematic resampling (``offset`` uniform in [0, 1)), then Liu-West's kernel on the
+    parameters; the new cloud (equal weights)."""
+    n_p = particles.shape[0]
+    mean, cov = _weighted_moments(particles, weights)
+    par_cov = cov[6:, 6:].copy()
+    chol = np.empty((5, 5))
+    if not cholesky_lower_into(par_cov, chol):
+        factor_or_repair(par_cov, chol)
+    out = np.empty_like(particles)
+    spread = math.sqrt(1.0 - shrinkage * shrinkage)
+    cumulative = 0.0
+    j = 0
+    for i in range(n_p):
+        target = (i + offset) / n_p
+        while j < n_p - 1 and cumulative + weights[j] < target:
+            cumulative += weights[j]
+            j += 1
+        out[i] = particles[j]
+        for a in range(5):
+            jitter = 0.0
+            for b in range(a + 1):
+                jitter += chol[a, b] * normals[i, 11 + b]
+            out[i, 6 + a] = (
+                shrinkage * particles[j, 6 + a] + (1.0 - shrinkage) * mean[6 + a] + spread * jitter
+            )
+        clip_parameters_into(out[i], lower, upper)
+    return out
+
+
+@njit(cache=True, error_model="numpy")
+def pf_step(
+    particles: np.ndarray, log_weights: np.ndarray, u: np.ndarray, z: np.ndarray, dt: float,
+    std: np.ndarray, r_diag: np.ndarray, lower: np.ndarray, upper: np.ndarray,
+    discretisation: int, channels: np.ndarray, timing: int, normals: np.ndarray,
+    offset: float, shrinkage: float, threshold: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int, float, float]:  # fmt: skip
+    """One particle-filter step on the cloud (``particles``, normalised ``log_weights``;
+    ``particles`` is changed in place): the new cloud and log weights, its Gaussian fit
+    (taken from the weighted cloud before any resampling, which only adds noise to it; the
+    parameter means truncated and the covariance repaired like the UKF's) and the fit's
+    repairs, the effective sample size before any resampling and the normalised innovation
+    squared."""
+    n_p = particles.shape[0]
+    nz = z.shape[0]
+    predicted = np.empty((n_p, nz))
+    if timing == AFTER:
+        _propagate(particles, u, dt, std, normals, lower, upper, discretisation)
+    prior_w = np.exp(log_weights)
+    log_lik = _log_likelihoods(particles, u, z, r_diag, channels, predicted)
+    nis = _innovation_nis(predicted, prior_w, z, r_diag)
+    logw = log_weights + log_lik
+    top = logw.max()
+    weights = np.exp(logw - top)
+    weights /= weights.sum()
+    ess = 1.0 / np.sum(weights * weights)
+    fit_mean, fit_cov = _weighted_moments(particles, weights)
+    if ess < threshold * n_p:
+        particles = _resample_liu_west(particles, weights, offset, normals, shrinkage, lower, upper)
+        weights = np.full(n_p, 1.0 / n_p)
+    if timing != AFTER:
+        _propagate(particles, u, dt, std, normals, lower, upper, discretisation)
+        fit_mean, fit_cov = _weighted_moments(particles, weights)
+    repairs = finalise_belief(fit_mean, fit_cov, lower, upper)
+    return particles, np.log(weights), fit_mean, fit_cov, repairs, ess, nis
+
+
+class ParticleFilter:
+    """A particle filter of ``particles`` particles over the hyperstate, as ``model`` says,
+    regularised by Liu-West's ``shrinkage`` and resampled below ``threshold`` times N
+    effective particles. Its randomness comes from the generator given to ``start``."""
+
+    def __init__(
+        self, model: FilterModel, particles: int, shrinkage: float, threshold: float
+    ) -> None:
+        self.model = model
+        self.n_particles = int(particles)
+        self.shrinkage = float(shrinkage)
+        self.threshold = float(threshold)
+        self.dt = float(model.dt)
+        self.std = np.sqrt(np.diag(np.asarray(model.process_cov, dtype=float)))
+        self.r_diag = np.diag(np.asarray(model.meas_cov, dtype=float)).copy()
+        self.lower = np.array(model.param_lower, dtype=float)
+        self.upper = np.array(model.param_upper, dtype=float)
+        self.channels = np.array(model.channels, dtype=np.int64)
+        self.timing = timing_flag(model.measurement_timing)
+        self.discretisation = discretisation_flag(model.discretisation)
+        self._rng = np.random.default_rng(0)
+        self._cloud: tuple[np.ndarray, np.ndarray] | None = None
+        self._last: GaussianBelief | None = None
+
+    def start(self, belief: GaussianBelief, rng: np.random.Generator) -> None:
+        """A new cloud drawn from ``belief``; ``rng`` drives this and every later step."""
+        self._rng = rng
+        self._draw(belief)
+
+    def _draw(self, belief: GaussianBelief) -> None:
+        cov = np.array(belief.cov, dtype=float)
+        chol = np.empty_like(cov)
+        factor_or_repair(cov, chol)
+        normals = self._rng.standard_normal((self.n_particles, cov.shape[0]))
+        particles = np.asarray(belief.mean, dtype=float) + normals @ chol.T
+        for p in particles:
+            clip_parameters_into(p, self.lower, self.upper)
+        self._cloud = (particles, np.full(self.n_particles, -math.log(self.n_particles)))
+        self._last = belief
+
+    def step(self, belief: GaussianBelief, u: np.ndarray, z: np.ndarray) -> FilterStep:
+        """Propagate and weight the cloud (redrawn from ``belief`` if it is not the one this
+        filter returned last) and return its Gaussian fit, with the effective sample size."""
+        if self._cloud is None or belief is not self._last:
+            self._draw(belief)
+        particles, log_weights = self._cloud
+        normals = self._rng.standard_normal((self.n_particles, N_RANDOM))
+        particles, log_weights, mean, cov, repairs, ess, nis = pf_step(
+            particles, log_weights, np.asarray(u, dtype=float), np.asarray(z, dtype=float),
+            self.dt, self.std, self.r_diag, self.lower, self.upper, self.discretisation,
+            self.channels, self.timing, normals, float(self._rng.random()), self.shrinkage,
+            self.threshold,
+        )  # fmt: skip
+        if not np.all(np.isfinite(particles)):
+            raise FloatingPointError("the particle filter's cloud is no longer finite")
+        self._cloud = (particles, log_weights)
+        self._last = GaussianBelief(mean, cov)
+        return FilterStep(self._last, repairs, nis, ess)
