@@ -1,0 +1,77 @@
+"""The ``dualctrl estimators`` command (parser and handler): every estimator of a
+consistency spec filters the same recorded episodes, and the report says how consistent
+each is. User errors are raised as ConfigError, which the CLI turns into one line and exit
+code 2."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shlex
+import sys
+import time
+from pathlib import Path
+
+from dualctrl_sim.scenario import ConfigError
+
+DESCRIPTION = """\
+Score the estimators (ukf, iukf, ekf, pf and variants of them) on the same recorded
+episodes: each condition's episodes are recorded once with a fixed policy (by default the
+oracle MPC, whose inputs depend on no estimator), every estimator filters their inputs and
+observations from the same prior, and the report gives per condition and estimator the
+ANEES and ANIS against their 95% chi-square bands, the paper's divergence rate, the
+parameters' error over time, the time per step and the repairs. Nothing is written until
+the work is done: Ctrl-C leaves the output folder as it was.
+"""
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    """Add ``estimators`` to the CLI's subcommands."""
+    parser = sub.add_parser(
+        "estimators",
+        help="how consistent each estimator is, on the same recorded episodes (a report)",
+        description=DESCRIPTION,
+    )
+    parser.add_argument(
+        "spec", type=Path, help="a consistency spec (TOML), e.g. configs/estimators.toml"
+    )
+    parser.add_argument(
+        "--out", type=Path, required=True, help="the report's folder (created if missing)"
+    )
+    parser.add_argument("--quiet", action="store_true", help="no progress bar or summary")
+
+
+def estimators_command(args: argparse.Namespace) -> int:
+    """Run a consistency spec and write its report."""
+    from tqdm import tqdm
+
+    from dualctrl_sim.experiments.consistency import load_consistency_spec, run_consistency
+    from dualctrl_sim.experiments.report.estimators import write_consistency_report
+
+    spec = load_consistency_spec(args.spec)
+    _check_folder(args.out)
+    start = time.perf_counter()
+    total = len(spec.conditions) * spec.episodes * len(spec.estimators)
+    with tqdm(total=total, unit="filter", disable=True if args.quiet else None) as bar:
+        summaries = run_consistency(spec, progress=bar.update)
+    command = "dualctrl estimators " + shlex.join([str(args.spec), "--out", str(args.out)])
+    written = write_consistency_report(spec, summaries, args.out, command)
+    if not args.quiet:
+        print(
+            f"{spec.name}: {len(spec.conditions)} conditions x {spec.episodes} episodes x "
+            f"{len(spec.estimators)} estimators in {time.perf_counter() - start:.1f} s -> "
+            f"{written[0]}",
+            file=sys.stderr,
+        )
+    return 0
+
+
+def _check_folder(path: Path) -> None:
+    """Fail now, before any work, unless ``path`` is (or can be made) a writable folder."""
+    if path.exists() and not path.is_dir():
+        raise ConfigError(f"--out: {path} is a file, not a folder")
+    existing = path.absolute()
+    while not existing.exists():
+        existing = existing.parent
+    if not existing.is_dir() or not os.access(existing, os.W_OK | os.X_OK):
+        raise ConfigError(f"--out: cannot write to {path} ({existing} is not a writable folder)")
