@@ -29,6 +29,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+import gymnasium
 import numpy as np
 import torch
 from stable_baselines3 import PPO
@@ -64,11 +65,17 @@ class Config:
     net_arch: tuple[int, ...] = (64, 64)
     threads: int = 1  # torch's; the env steps in this process too
     progress: bool = True
+    # Training only (TrainingGuard): the learner's reward is floored here, and an episode
+    # whose observation leaves this box is cut short.
+    reward_floor: float = -2_000.0
+    observation_limit: float = 1_000.0
 
 
 class ProgressBar(BaseCallback):
-    """A tqdm bar over the training's steps, showing the mean return (the benchmark's total
-    reward) of the last 100 episodes."""
+    """A tqdm bar over the training's steps, showing the median return (the benchmark's total
+    reward, unfloored) of the last 100 episodes that ran to their end (TrainingGuard's cut
+    episodes are not counted): the median, because a world whose Euler step is unstable
+    scores millions below the rest and would swamp a mean."""
 
     def _on_training_start(self) -> None:
         self.bar = tqdm(total=self.locals["total_timesteps"], unit="step", smoothing=0.05)
@@ -76,11 +83,33 @@ class ProgressBar(BaseCallback):
     def _on_step(self) -> bool:
         self.bar.update(self.training_env.num_envs)
         if self.model.ep_info_buffer and self.n_calls % 50 == 0:
-            self.bar.set_postfix(ret=f"{mean_return(self.model):.0f}", refresh=False)
+            self.bar.set_postfix(median_ret=f"{median_return(self.model):.0f}", refresh=False)
         return True
 
     def _on_training_end(self) -> None:
         self.bar.close()
+
+
+class TrainingGuard(gymnasium.Wrapper):
+    """Keeps a world whose Euler step is unstable (friction far above the mass: ``mu_v dt /
+    m > 2``, a few percent of the paper's draws) from wrecking the training: its states and
+    rewards grow without bound (to -1e8 a step), and one such episode dominates
+    VecNormalize's running statistics, so that every other observation and reward
+    normalises to about zero and the policy stops learning (the median return fell from
+    -20,000 to -80,000 within 300,000 steps without this guard). The learner's reward is
+    floored at ``floor`` (MPC scores about -70 a step, a random policy -350), and the
+    episode is cut (truncated) once an observation leaves ``[-limit, limit]``. Evaluation
+    through the benchmark (``sb3:`` planner) sees the worlds as they are."""
+
+    def __init__(self, env: gymnasium.Env, floor: float, limit: float) -> None:
+        super().__init__(env)
+        self.floor, self.limit = floor, limit
+
+    def step(self, action):
+        observation, reward, terminated, truncated, info = self.env.step(action)
+        if not np.all(np.abs(observation) <= self.limit):
+            truncated = True
+        return observation, max(float(reward), self.floor), terminated, truncated, info
 
 
 def mean_return(model: PPO) -> float:
@@ -88,14 +117,21 @@ def mean_return(model: PPO) -> float:
     return float(np.mean([info["r"] for info in model.ep_info_buffer]))
 
 
+def median_return(model: PPO) -> float:
+    """The median return of the episodes in the model's episode buffer (the last 100)."""
+    return float(np.median([info["r"] for info in model.ep_info_buffer]))
+
+
 def train(cfg: Config) -> dict[str, object]:
     """Train, save the model and its normaliser beside each other, and return the run's
     record (also saved beside them as JSON)."""
     torch.set_num_threads(cfg.threads)
     settings = {} if cfg.config is None else {"config": str(cfg.config)}
-    env = make_vec_env(
-        ENV_ID, cfg.n_envs, seed=cfg.seed, wrapper_class=BeliefObservation, env_kwargs=settings
-    )
+
+    def wrap(env: gymnasium.Env) -> gymnasium.Env:
+        return TrainingGuard(BeliefObservation(env), cfg.reward_floor, cfg.observation_limit)
+
+    env = make_vec_env(ENV_ID, cfg.n_envs, seed=cfg.seed, wrapper_class=wrap, env_kwargs=settings)
     env = VecNormalize(env, norm_obs=True, norm_reward=True, clip_obs=10.0, gamma=cfg.gamma)
     model = PPO(
         "MlpPolicy",
@@ -124,6 +160,7 @@ def train(cfg: Config) -> dict[str, object]:
         "steps_per_second": model.num_timesteps / seconds,
         "timesteps": model.num_timesteps,
         "mean_return_last_100": mean_return(model) if model.ep_info_buffer else None,
+        "median_return_last_100": median_return(model) if model.ep_info_buffer else None,
         "versions": package_versions() | {"torch": torch.__version__},
     }
     record_path = cfg.out.with_name(cfg.out.name.removesuffix(".zip") + ".json")
