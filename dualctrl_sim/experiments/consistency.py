@@ -40,6 +40,7 @@ import numpy as np
 
 from dualctrl_sim.domains import Real
 from dualctrl_sim.episode import episode_streams, run_episode
+from dualctrl_sim.episode_log import interrupted
 from dualctrl_sim.estimators import make_estimator
 from dualctrl_sim.experiments.spec import (
     Condition,
@@ -231,6 +232,10 @@ def filter_episode(episode: RecordedEpisode, entry: EstimatorEntry) -> FilterTra
         except ESTIMATOR_FAILURES:
             trace.failed = True
             return trace
+        except SystemError as exc:  # Ctrl-C while a kernel called back into Python
+            if interrupted(exc):
+                raise KeyboardInterrupt from exc
+            raise
         trace.seconds[t] = time.perf_counter() - start
         belief = step.belief
         error = episode.truth[t + 1] - belief.mean

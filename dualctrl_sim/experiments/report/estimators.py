@@ -83,12 +83,14 @@ def _markdown(spec: ConsistencySpec, summaries: list[Summary], command: str) -> 
         "filter scores about 1; the 95% chi-square band of the pooled average is in "
         "brackets); *steps in band*: the share of steps whose ANEES over the episodes lies "
         "in its band. *Diverged*: the paper's criterion (an eigen-rotated error beyond 5 "
-        "sigma) at any step of an episode, and at single steps. *Final error*: the median over "
-        "the episodes of each parameter's absolute error after the last step. *Converged*: episodes whose parameter error (2-norm) "
-        f"falls to {spec.convergence_band:g}, and the median step it first does.",
+        "sigma) at any step of an episode, and at single steps. *Final error*: the median "
+        "over the episodes of each parameter's absolute error after the last step. "
+        "*Converged*: episodes whose parameter error (2-norm) falls to "
+        f"{spec.convergence_band:g}, and the median step it first does.",
         "",
         "Figures: `anees.png` (ANEES over time, the band shaded), `param_error.png` (the "
-        "median parameter error over time). Tables: `consistency.csv`, `consistency_over_time.csv`.",
+        "median parameter error over time). Tables: `consistency.csv`, "
+        "`consistency_over_time.csv`.",
         "",
     ]
     header = [
