@@ -113,6 +113,8 @@ def run_benchmarks(
         fast_t.append(median_us(lambda: fast.step(belief, u, z), reps))
         ref_t.append(median_us(lambda: reference.step(belief, u, z), max(reps // 10, 30)))
     ukf_fast, ukf_ref = float(np.median(fast_t)), float(np.median(ref_t))
+    say("the other estimators' steps: iterated UKF, EKF, particle filter")
+    estimators = estimator_benchmarks(scenario, belief, u, z, reps)
 
     problem = BoxPushProblem(scenario)
     estimates = [belief.mean + rng.normal(0, 0.05, 11) for _ in range(64)]
@@ -141,12 +143,38 @@ def run_benchmarks(
         | world_benchmarks(scenario, quick)
         | mpc
         | model
+        | estimators
         | {
             "ukf_fast_us": ukf_fast,
             "ukf_filterpy_us": ukf_ref,
             "ukf_speedup": ukf_ref / ukf_fast,
         }
     )
+
+
+def estimator_benchmarks(
+    scenario: Scenario, belief: GaussianBelief, u: np.ndarray, z: np.ndarray, reps: int
+) -> dict[str, float]:
+    """Median wall time of one step of the iterated UKF (``iukf_us``, at the scenario's
+    iterations), the EKF (``ekf_us``) and the particle filter (``pf_us``, at the scenario's
+    particles, its cloud carried from one step to the next, its random draws included), on
+    the UKF benchmark's belief, input and observation."""
+    from dualctrl_sim.estimators import make_estimator
+
+    out = {}
+    for kind in ("iukf", "ekf"):
+        estimator = make_estimator(scenario, kind=kind)
+        out[f"{kind}_us"] = median_us(lambda e=estimator: e.step(belief, u, z), reps)
+    pf = make_estimator(scenario, kind="pf")
+    pf.start(belief, np.random.default_rng(0))
+    state = {"belief": belief}
+
+    def pf_step() -> None:
+        state["belief"] = pf.step(state["belief"], u, z).belief
+
+    out["pf_us"] = median_us(pf_step, max(reps // 10, 30))
+    out["pf_particles"] = float(scenario.pf_particles)
+    return out
 
 
 def _mpc_benchmark(

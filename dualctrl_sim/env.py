@@ -233,8 +233,8 @@ class BoxPushEnv(gymnasium.Env[np.ndarray, np.ndarray]):
 
 class BeliefObservation(gymnasium.Wrapper, gymnasium.utils.RecordConstructorArgs):
     """Runs the benchmark's estimator (the scenario's, ``estimators.make_estimator``) beside a
-    ``BoxPushEnv``, from the
-    prior the env drew at reset, updated with each step's applied input and measurement,
+    ``BoxPushEnv``, from the prior the env drew at reset (a particle filter drawing from the
+    episode's estimator stream), updated with each step's applied input and measurement,
     and appends the belief to the observation (the ``belief`` view: measurement, mean,
     standard deviations). ``belief`` is the current belief, what a planner would decide on;
     when the world goes unstable it is left as it was. Rendering draws it over the truth.

@@ -2,8 +2,9 @@
 default), for one episode.
 
 Randomness: the episode's streams derive from ``SeedSequence(seed, spawn_key=(episode,))``:
-initial conditions, truth noise and planner noise are separate children, so changing the
-planner never changes the world's noise and the same seed gives the same result bit for bit.
+initial conditions, truth noise, planner noise and the estimator's draws (a particle
+filter's) are separate children, so changing the planner never changes the world's noise and
+the same seed gives the same result bit for bit.
 """
 
 from __future__ import annotations
