@@ -64,7 +64,7 @@ def test_outside_policies_in_the_cli_and_in_specs(tmp_path, monkeypatch):
             with pytest.raises(ConfigError, match=error):
                 load_spec(spec)
     monkeypatch.chdir(tmp_path)  # no model here: the evaluation spec says only that
-    with pytest.raises(ConfigError, match=r"planner sb3: no model file runs/ppo/ppo\.zip$"):
+    with pytest.raises(ConfigError, match=r"planner sb3: no model file docs/results/ppo/ppo\.zip$"):
         load_spec(ROOT / "configs" / "ppo_eval.toml")
 
 
@@ -131,9 +131,34 @@ def test_a_ppo_model_from_the_training_script_is_a_planner_everywhere(tmp_path, 
         rows = [r for r in store.episodes() if r["planner"] == name]
     assert len(rows) == 2 and all(r["status"] == "ok" and r["decision_ms_max"] > 0 for r in rows)
 
-    (tmp_path / "runs" / "ppo").mkdir(parents=True)  # where configs/ppo_eval.toml looks
+    where = tmp_path / "docs" / "results" / "ppo"  # where configs/ppo_eval.toml looks
+    where.mkdir(parents=True)
     for path in (model, normaliser_path(model)):
-        shutil.copy(path, tmp_path / "runs" / "ppo" / path.name)
+        shutil.copy(path, where / path.name)
     monkeypatch.chdir(tmp_path)
     spec = load_spec(ROOT / "configs" / "ppo_eval.toml")
     assert (spec.trials, len(spec.planners), spec.shared_worlds) == (100, 4, True)
+
+
+def test_the_committed_ppo_baseline_acts_as_it_acts_on_the_env(monkeypatch):
+    """docs/results/ppo/ppo.zip (the model configs/ppo_eval.toml evaluates) is a planner:
+    deterministic, its inputs those it gives the belief wrapper's observations."""
+    pytest.importorskip("stable_baselines3")
+    from stable_baselines3 import PPO
+
+    from dualctrl_sim.external_policies import SB3Policy
+
+    monkeypatch.chdir(ROOT)
+    scenario = Scenario(seed=6, steps=6)
+    runs = [run_episode(scenario, build_policy("sb3:docs/results/ppo/ppo.zip", scenario))
+            for _ in range(2)]  # fmt: skip
+    np.testing.assert_array_equal(runs[0].action, runs[1].action)
+    model = ROOT / "docs" / "results" / "ppo" / "ppo.zip"
+    with normaliser_path(model).open("rb") as fh:
+        policy = SB3Policy(PPO.load(model, device="cpu"), pickle.load(fh))
+    env = BeliefObservation(BoxPushEnv(steps=6))
+    observation, _ = env.reset(seed=6)
+    for t in range(6):
+        action = policy(observation)
+        np.testing.assert_allclose(np.clip(action, -5, 5), runs[0].action[t], rtol=0, atol=1e-12)
+        observation, *_ = env.step(action)
