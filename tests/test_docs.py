@@ -26,3 +26,11 @@ def test_every_relative_link_points_at_a_file():
     for page in [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]:
         for target in _relative_links(page):
             assert (page.parent / target).exists(), f"{page.name}: broken link {target}"
+
+
+def test_the_readmes_python_examples_run():
+    """Every ```python block of the README runs as written."""
+    blocks = re.findall(r"```python\n(.*?)```", (ROOT / "README.md").read_text(), re.DOTALL)
+    assert blocks
+    for block in blocks:
+        exec(compile(block, "README.md", "exec"), {})
