@@ -8,6 +8,7 @@ import pytest
 from cli_helpers import dualctrl
 from test_record import column, read_back
 
+from dualctrl_sim.cli import main
 from dualctrl_sim.episode import run_episode
 from dualctrl_sim.policies import build_policy
 from dualctrl_sim.scenario import Scenario
@@ -62,8 +63,11 @@ def test_cli_tree_options_reach_the_search(tmp_path):
     out = tmp_path / "out"
     args = ["--iterations", "200", "--depth", "5", "--exploration", "10", "--k-action", "4"]
     args += ["--k-state", "2", "--discount", "0.95", "--time-budget-ms", "5000"]
-    p = dualctrl("run", "--planner", "qmdp", "--steps", "3", *args, "--out", out, "--quiet")
-    assert p.returncode == 0, p.stderr
+    # In-process: the options' path is what is tested, and a subprocess would compile the
+    # tree search again (numba cannot cache it), some 25 s on a fresh clone.
+    assert (
+        main(["run", "--planner", "qmdp", "--steps", "3", *args, "--out", str(out), "--quiet"]) == 0
+    )
     arrays = np.load(out / "arrays.npz")
     assert arrays["action"].shape == (3, 3)
     s = Scenario(tree_iterations=200, tree_depth=5, tree_exploration=10.0, tree_k_action=4.0,
