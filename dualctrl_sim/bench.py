@@ -1,4 +1,5 @@
-"""Benchmarks of the hot paths (`dualctrl bench`): UKF fast path vs filterpy, the MPC solve
+"""Benchmarks of the hot paths (`dualctrl bench`): UKF fast path vs filterpy, the other
+estimators' steps (iterated UKF, EKF, particle filter), the MPC solve
 (OSQP and the compiled simplex), f/h evaluations, whole MCTS and QMDP decisions at the
 paper's settings, a MuJoCo control step and video rendering. Medians of many repetitions,
 after a warm-up, on one core."""

@@ -59,7 +59,7 @@ INITIAL_DRAWS = ("truth", "estimate")
 BOUND_FALLBACKS = ("last", "smallest")  # planners.bounding.FALLBACKS
 BELIEF_REWARDS = ("mean", "expected")
 MPC_SOLVERS = ("simplex", "osqp")
-ESTIMATORS = ("ukf", "iukf", "ekf", "pf")  # dualctrl_sim.estimators.ESTIMATORS
+ESTIMATORS = ("ukf", "iukf", "ekf", "pf")  # built by dualctrl_sim.estimators.make_estimator
 # An episode keeps (steps + 1) 11 x 11 covariances and more per step: this many steps
 # take about 100 MB, which every machine the benchmark runs on can hold.
 MAX_STEPS = 100_000

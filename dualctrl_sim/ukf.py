@@ -228,6 +228,8 @@ def finalise_belief(mean: np.ndarray, cov: np.ndarray, lower: np.ndarray, upper:
 
 @njit(cache=True, error_model="numpy")
 def sigma_points_into(mean: np.ndarray, chol: np.ndarray, gamma: float, sigmas: np.ndarray) -> None:
+    """Merwe's ``2n + 1`` sigma points ``mean``, ``mean +- gamma L e_i`` (``L = chol``)
+    into the rows of ``sigmas``."""
     n = mean.shape[0]
     for k in range(n):
         sigmas[0, k] = mean[k]
@@ -240,6 +242,7 @@ def sigma_points_into(mean: np.ndarray, chol: np.ndarray, gamma: float, sigmas: 
 
 @njit(cache=True, error_model="numpy")
 def weighted_mean(points: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """``sum_i w_i points_i`` over the rows of ``points``."""
     out = np.zeros(points.shape[1])
     for i in range(points.shape[0]):
         for k in range(points.shape[1]):
