@@ -44,7 +44,10 @@ def make_estimator(
     if kind == "ukf":
         return UKF(model, scenario.ukf_backend)
     if kind == "iukf":
-        return IteratedUKF(model, scenario.iukf_iterations, scenario.iukf_line_search)
+        return IteratedUKF(
+            model, scenario.iukf_iterations, scenario.iukf_line_search,
+            scenario.iukf_project_bounds,
+        )  # fmt: skip
     if kind == "ekf":
         return EKF(model)
     if kind == "pf":

@@ -124,6 +124,7 @@ def iplf_update(
     prior_mean: np.ndarray, prior_cov: np.ndarray, u: np.ndarray, z: np.ndarray,
     r: np.ndarray, wm: np.ndarray, wc: np.ndarray, gamma: float, lower: np.ndarray,
     upper: np.ndarray, channels: np.ndarray, iterations: int, line_search: bool,
+    project: bool,
 ) -> tuple[np.ndarray, np.ndarray, int, float]:  # fmt: skip
     """The iterated posterior linearisation update of ``N(prior_mean, prior_cov)`` by the
     measured ``channels`` of ``h``: the posterior mean, covariance, repairs and the last
@@ -133,8 +134,10 @@ def iplf_update(
     filter): each iteration moves the mean from the last linearisation point toward the
     update only as far as lowers the posterior cost (``_map_cost``), halving the step up to
     ``LINE_SEARCH_HALVINGS`` times, and the iterations end when no step does; the first
-    step is measured against the prior mean. Without it, every iteration takes the full
-    update (one iteration is the UKF's update)."""
+    step is measured against the prior mean; with ``project`` too, each step's parameters
+    are truncated to their bounds before it is scored (the search stays where the model is
+    defined). Without a line search, every iteration takes the full update (one iteration
+    is the UKF's update)."""
     n = prior_mean.shape[0]
     nz = z.shape[0]
     ns = 2 * n + 1
@@ -187,6 +190,8 @@ def iplf_update(
             step, accepted = 1.0, False
             for _ in range(LINE_SEARCH_HALVINGS + 1):
                 trial = lin_mean + step * (out_mean - lin_mean)
+                if project:
+                    clip_parameters_into(trial, lower, upper)
                 cost = _map_cost(trial, prior_mean, prior_chol, u, z, r_chol, lower, upper,
                                  channels)  # fmt: skip
                 if cost < best_cost:
@@ -213,7 +218,7 @@ def iukf_step(
     mean: np.ndarray, cov: np.ndarray, u: np.ndarray, z: np.ndarray, dt: float,
     q: np.ndarray, r: np.ndarray, wm: np.ndarray, wc: np.ndarray, gamma: float,
     lower: np.ndarray, upper: np.ndarray, discretisation: int, channels: np.ndarray,
-    timing: int, iterations: int, line_search: bool,
+    timing: int, iterations: int, line_search: bool, project: bool,
 ) -> tuple[np.ndarray, np.ndarray, int, float]:  # fmt: skip
     """One iterated-UKF step, ``z`` the measured ``channels`` of ``h`` taken as ``timing``
     says: the new mean, covariance, repairs and normalised innovation squared."""
@@ -235,6 +240,7 @@ def iukf_step(
             channels,
             iterations,
             line_search,
+            project,
         )
     else:
         post_mean, post_cov, repairs, nis = iplf_update(
@@ -251,6 +257,7 @@ def iukf_step(
             channels,
             iterations,
             line_search,
+            project,
         )
         for i in range(post_cov.shape[0]):
             for j in range(i + 1, post_cov.shape[0]):
@@ -267,14 +274,18 @@ def iukf_step(
 class IteratedUKF:
     """The iterated UKF over the hyperstate, as ``model`` says, with ``iterations``
     linearisations per update, damped by a line search or not (undamped, 1 iteration is
-    the UKF)."""
+    the UKF), the search's steps projected onto the parameters' bounds or not."""
 
-    def __init__(self, model: FilterModel, iterations: int, line_search: bool = True) -> None:
+    def __init__(
+        self, model: FilterModel, iterations: int, line_search: bool = True,
+        project: bool = False,
+    ) -> None:  # fmt: skip
         if iterations < 1:
             raise ValueError(f"iterations: need at least 1, got {iterations}")
         self.model = model
         self.iterations = int(iterations)
         self.line_search = bool(line_search)
+        self.project = bool(project)
         self.dt = float(model.dt)
         self.q = np.array(model.process_cov, dtype=float)
         self.r = np.array(model.meas_cov, dtype=float)
@@ -294,5 +305,6 @@ class IteratedUKF:
             belief.mean, belief.cov, np.asarray(u, dtype=float), np.asarray(z, dtype=float),
             self.dt, self.q, self.r, self.wm, self.wc, self.gamma, self.lower, self.upper,
             self.discretisation, self.channels, self.timing, self.iterations, self.line_search,
+            self.project,
         )  # fmt: skip
         return FilterStep(GaussianBelief(mean, cov), repairs, nis)

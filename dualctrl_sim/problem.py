@@ -94,9 +94,9 @@ class PushData(NamedTuple):
     deviations of the generative model, the parameter bounds, the UKF's noise and weights,
     the reward weights, the input bound, the terminal covariance trace, the model's
     discretisation (``EULER`` or ``ZOH``), the measured channels of ``h``, the measurement's
-    timing (``AFTER`` or ``BEFORE`` the step), the iterated UKF's iterations and line
-    search, and whether a belief's reward is the reward's expectation over the belief (else
-    its value at the mean, the paper's)."""
+    timing (``AFTER`` or ``BEFORE`` the step), the iterated UKF's iterations, line search
+    and projection, and whether a belief's reward is the reward's expectation over the
+    belief (else its value at the mean, the paper's)."""
 
     dt: float
     noise_std: np.ndarray
@@ -117,6 +117,7 @@ class PushData(NamedTuple):
     timing: int
     iterations: int
     line_search: bool
+    project: bool
     expected_reward: bool
 
 
@@ -144,7 +145,7 @@ def _generate_iukf(d, mean, cov, u, normals):
     )  # fmt: skip
     new_mean, new_cov, _, _ = iukf_step(
         mean, cov, u, z, d.dt, d.q, d.r, d.wm, d.wc, d.gamma, d.lower, d.upper,
-        d.discretisation, d.channels, d.timing, d.iterations, d.line_search,
+        d.discretisation, d.channels, d.timing, d.iterations, d.line_search, d.project,
     )  # fmt: skip
     return new_mean, new_cov, _reward(d, mean, cov, u)
 
@@ -227,7 +228,7 @@ class BoxPushProblem:
             scenario.reward_weights.input_vector(), scenario.u_bound,
             float(scenario.terminal_cov_trace), discretisation_flag(f.discretisation),
             np.array(f.channels, dtype=np.int64), timing_flag(f.measurement_timing),
-            scenario.iukf_iterations, scenario.iukf_line_search,
+            scenario.iukf_iterations, scenario.iukf_line_search, scenario.iukf_project_bounds,
             scenario.belief_reward == "expected",
         )  # fmt: skip
         self.noise_size = noise_size(len(f.channels))

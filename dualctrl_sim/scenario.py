@@ -204,6 +204,10 @@ class Scenario:
         "iukf: damp each iteration by a line search on the posterior cost (off: the plain "
         "iterated posterior linearisation)",
     )  # fmt: skip
+    iukf_project_bounds: bool = setting(
+        False, Flag(),
+        "iukf: truncate each line-search step's parameters to their bounds before scoring it",
+    )  # fmt: skip
     pf_particles: int = setting(1000, Integer(10, 1_000_000), "pf: the number of particles")
     pf_shrinkage: float = setting(
         0.98, Real(0.0, 1.0, low_open=True, high_open=True),

@@ -82,8 +82,9 @@ def linear_run(model, prior, steps, seed):
 @pytest.mark.parametrize("timing", ["after", "before"])
 @pytest.mark.parametrize("make", [
     lambda m: UKF(m), lambda m: IteratedUKF(m, 4), lambda m: IteratedUKF(m, 4, False),
+    lambda m: IteratedUKF(m, 4, True, True),
     lambda m: EKF(m),
-], ids=["ukf", "iukf", "iukf-undamped", "ekf"])  # fmt: skip
+], ids=["ukf", "iukf", "iukf-undamped", "iukf-projected", "ekf"])  # fmt: skip
 def test_gaussian_filters_equal_the_kalman_filter_on_a_linear_gaussian_case(make, timing):
     model, prior_var = linear_model(timing)
     prior = linear_prior(prior_var)

@@ -66,7 +66,8 @@ SECTION_KEYS = {
 }  # fmt: skip
 # What a variant may set: the estimator and its own settings, never the world.
 ESTIMATOR_FIELDS = (
-    "estimator", "iukf_iterations", "iukf_line_search", "pf_particles", "pf_shrinkage",
+    "estimator", "iukf_iterations", "iukf_line_search", "iukf_project_bounds", "pf_particles",
+    "pf_shrinkage",
     "pf_resample_threshold", "filter_meas_noise", "ukf_alpha", "ukf_beta", "ukf_kappa",
     "ukf_backend",
 )  # fmt: skip
