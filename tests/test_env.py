@@ -51,6 +51,22 @@ def test_gymnasium_env_checker_passes(truth, belief, monkeypatch, tmp_path):
     assert list(tmp_path.iterdir()) == []
 
 
+@pytest.mark.parametrize("estimator", ["iukf", "ekf", "pf"])
+def test_the_belief_wrapper_runs_every_estimator_and_passes_the_checker(estimator):
+    """The wrapper's belief comes from the scenario's estimator; the particle filter draws
+    from the episode's estimator stream, so reset(seed) still fixes everything."""
+    env = BeliefObservation(gymnasium.make(ENV_ID, estimator=estimator, pf_particles=200, steps=5))
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        check_env(env, skip_render_check=True)
+    assert [str(w.message) for w in caught if not _expected(str(w.message))] == []
+    first, _ = env.reset(seed=2)
+    stepped = [env.step(np.ones(3))[0] for _ in range(3)]
+    again, _ = env.reset(seed=2)
+    np.testing.assert_array_equal(first, again)
+    np.testing.assert_array_equal(stepped, [env.step(np.ones(3))[0] for _ in range(3)])
+
+
 def _expected(message: str) -> bool:
     return any(text in message for text in EXPECTED_WARNINGS)
 
