@@ -27,6 +27,7 @@ from dualctrl_sim.episode_log import PlannerFault
 from dualctrl_sim.experiments import commands as experiment_commands
 from dualctrl_sim.experiments import estimators_cli, tune_cli
 from dualctrl_sim.model import REWARD_PRESETS
+from dualctrl_sim.outputs import unwritable_ancestor
 from dualctrl_sim.scenario import (
     FIELDS,
     OPTION_GROUPS,
@@ -292,10 +293,8 @@ def _print_summary(summary: dict[str, Any], paths: dict[str, Path]) -> None:
 
 def _check_writable(folder: Path) -> None:
     """Fail now, before any work, unless ``folder`` exists or can be created, writably."""
-    existing = folder.absolute()
-    while not existing.exists():
-        existing = existing.parent
-    if not existing.is_dir() or not os.access(existing, os.W_OK | os.X_OK):
+    existing = unwritable_ancestor(folder)
+    if existing is not None:
         fail(f"cannot write to {folder} ({existing} is not a writable folder)")
 
 

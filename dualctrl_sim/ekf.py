@@ -17,12 +17,12 @@ from dualctrl_sim.jacobians import f_jacobian, h_jacobian
 from dualctrl_sim.model import EULER, N_HYPER, clip_parameters_into, h_compiled, step_compiled
 from dualctrl_sim.ukf import (
     AFTER,
+    CompiledFilter,
     FilterModel,
     FilterStep,
     finalise_belief,
     kalman_gain_update,
     matmul,
-    timing_flag,
 )
 from planners.base import GaussianBelief
 
@@ -97,23 +97,13 @@ def ekf_step(
     return out_mean, out_cov, repairs, nis
 
 
-class EKF:
+class EKF(CompiledFilter):
     """The EKF over the hyperstate for the paper's Euler model, as ``model`` says."""
 
     def __init__(self, model: FilterModel) -> None:
         if model.discretisation != "euler":
             raise ValueError("the EKF has the Jacobians of the Euler step only")
-        self.model = model
-        self.dt = float(model.dt)
-        self.q = np.array(model.process_cov, dtype=float)
-        self.r = np.array(model.meas_cov, dtype=float)
-        self.lower = np.array(model.param_lower, dtype=float)
-        self.upper = np.array(model.param_upper, dtype=float)
-        self.channels = np.array(model.channels, dtype=np.int64)
-        self.timing = timing_flag(model.measurement_timing)
-
-    def start(self, belief: GaussianBelief, rng: np.random.Generator) -> None:
-        """Nothing to set up: the EKF's belief is all of its state."""
+        super().__init__(model)
 
     def step(self, belief: GaussianBelief, u: np.ndarray, z: np.ndarray) -> FilterStep:
         """Predict with input ``u`` and update with the observation ``z`` it produced."""

@@ -25,16 +25,14 @@ from numba import njit
 from dualctrl_sim.model import (
     EULER,
     N_HYPER,
-    ZOH,
     clip_parameters_into,
-    discretisation_flag,
     h_compiled,
 )
 from dualctrl_sim.ukf import (
     AFTER,
+    CompiledFilter,
     FilterModel,
     FilterStep,
-    cholesky_lower_into,
     deviations_into,
     factor_or_repair,
     finalise_belief,
@@ -42,8 +40,9 @@ from dualctrl_sim.ukf import (
     map_sigma_points,
     matmul,
     matmul_transposed,
+    predict_sigma_points,
     sigma_points_into,
-    timing_flag,
+    symmetrise_into,
     weighted_mean,
     weighted_outer_into,
 )
@@ -51,40 +50,6 @@ from planners.base import GaussianBelief
 
 # Halvings of a damped iteration's step before it gives up (the step reaches 1/64).
 LINE_SEARCH_HALVINGS = 6
-
-
-@njit(cache=True, error_model="numpy")
-def ukf_predict(
-    mean: np.ndarray, cov: np.ndarray, u: np.ndarray, dt: float, q: np.ndarray,
-    wm: np.ndarray, wc: np.ndarray, gamma: float, lower: np.ndarray, upper: np.ndarray,
-    discretisation: int,
-) -> tuple[np.ndarray, np.ndarray, int]:  # fmt: skip
-    """The UKF's prediction through ``f``: the predicted mean, covariance (with ``Q``) and
-    the repairs its factorisation needed."""
-    n = mean.shape[0]
-    ns = 2 * n + 1
-    chol = np.empty((n, n))
-    repairs = 0
-    if not cholesky_lower_into(cov, chol):
-        repairs += factor_or_repair(cov.copy(), chol)
-    sig = np.empty((ns, n))
-    sig_f = np.empty((ns, n))
-    sigma_points_into(mean, chol, gamma, sig)
-    empty = np.empty(0, dtype=np.int64)
-    if discretisation == ZOH:
-        map_sigma_points(sig, u, dt, lower, upper, False, ZOH, empty, sig_f)
-    else:
-        map_sigma_points(sig, u, dt, lower, upper, False, EULER, empty, sig_f)
-    x_pred = weighted_mean(sig_f, wm)
-    dev = np.empty((n, ns))
-    wdev = np.empty((n, ns))
-    deviations_into(sig_f, x_pred, wc, dev, wdev)
-    p_pred = np.empty((n, n))
-    weighted_outer_into(wdev, dev, p_pred, True)
-    for a in range(n):
-        for b in range(n):
-            p_pred[a, b] += q[a, b]
-    return x_pred, p_pred, repairs
 
 
 @njit(cache=True, error_model="numpy")
@@ -205,11 +170,7 @@ def iplf_update(
         best_mean, best_cov, best_nis = out_mean, out_cov, nis
         lin_mean = out_mean.copy()
         lin_cov = out_cov.copy()
-        for i in range(n):  # symmetric for the next factorisation
-            for j in range(i + 1, n):
-                v = 0.5 * (lin_cov[i, j] + lin_cov[j, i])
-                lin_cov[i, j] = v
-                lin_cov[j, i] = v
+        symmetrise_into(lin_cov)  # for the next factorisation
     return best_mean, best_cov, repairs, best_nis
 
 
@@ -223,7 +184,7 @@ def iukf_step(
     """One iterated-UKF step, ``z`` the measured ``channels`` of ``h`` taken as ``timing``
     says: the new mean, covariance, repairs and normalised innovation squared."""
     if timing == AFTER:
-        x_pred, p_pred, repairs = ukf_predict(
+        x_pred, p_pred, repairs, _, _, _ = predict_sigma_points(
             mean, cov, u, dt, q, wm, wc, gamma, lower, upper, discretisation
         )
         out_mean, out_cov, more, nis = iplf_update(
@@ -259,19 +220,15 @@ def iukf_step(
             line_search,
             project,
         )
-        for i in range(post_cov.shape[0]):
-            for j in range(i + 1, post_cov.shape[0]):
-                v = 0.5 * (post_cov[i, j] + post_cov[j, i])
-                post_cov[i, j] = v
-                post_cov[j, i] = v
-        out_mean, out_cov, more = ukf_predict(
+        symmetrise_into(post_cov)
+        out_mean, out_cov, more, _, _, _ = predict_sigma_points(
             post_mean, post_cov, u, dt, q, wm, wc, gamma, lower, upper, discretisation
         )
     repairs += more + finalise_belief(out_mean, out_cov, lower, upper)
     return out_mean, out_cov, repairs, nis
 
 
-class IteratedUKF:
+class IteratedUKF(CompiledFilter):
     """The iterated UKF over the hyperstate, as ``model`` says, with ``iterations``
     linearisations per update, damped by a line search or not (undamped, 1 iteration is
     the UKF), the search's steps projected onto the parameters' bounds or not."""
@@ -282,29 +239,19 @@ class IteratedUKF:
     ) -> None:  # fmt: skip
         if iterations < 1:
             raise ValueError(f"iterations: need at least 1, got {iterations}")
-        self.model = model
+        super().__init__(model)
         self.iterations = int(iterations)
         self.line_search = bool(line_search)
         self.project = bool(project)
-        self.dt = float(model.dt)
-        self.q = np.array(model.process_cov, dtype=float)
-        self.r = np.array(model.meas_cov, dtype=float)
-        self.lower = np.array(model.param_lower, dtype=float)
-        self.upper = np.array(model.param_upper, dtype=float)
-        self.channels = np.array(model.channels, dtype=np.int64)
-        self.timing = timing_flag(model.measurement_timing)
-        self.discretisation = discretisation_flag(model.discretisation)
         self.wm, self.wc, self.gamma = model.sigma_points.weights(N_HYPER)
-
-    def start(self, belief: GaussianBelief, rng: np.random.Generator) -> None:
-        """Nothing to set up: the filter's belief is all of its state."""
 
     def step(self, belief: GaussianBelief, u: np.ndarray, z: np.ndarray) -> FilterStep:
         """Predict with input ``u`` and update with the observation ``z`` it produced."""
         mean, cov, repairs, nis = iukf_step(
             belief.mean, belief.cov, np.asarray(u, dtype=float), np.asarray(z, dtype=float),
             self.dt, self.q, self.r, self.wm, self.wc, self.gamma, self.lower, self.upper,
-            self.discretisation, self.channels, self.timing, self.iterations, self.line_search,
+            self.discretisation_flag, self.channels, self.timing, self.iterations,
+            self.line_search,
             self.project,
         )  # fmt: skip
         return FilterStep(GaussianBelief(mean, cov), repairs, nis)

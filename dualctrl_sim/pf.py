@@ -25,16 +25,16 @@ import math
 import numpy as np
 from numba import njit
 
-from dualctrl_sim.model import clip_parameters_into, discretisation_flag, h_compiled, step_compiled
+from dualctrl_sim.model import clip_parameters_into, h_compiled, step_compiled
 from dualctrl_sim.noise import drift_into
 from dualctrl_sim.ukf import (
     AFTER,
+    CompiledFilter,
     FilterModel,
     FilterStep,
     cholesky_lower_into,
     factor_or_repair,
     finalise_belief,
-    timing_flag,
 )
 from planners.base import GaussianBelief
 
@@ -199,7 +199,7 @@ def pf_step(
     return particles, np.log(weights), fit_mean, fit_cov, repairs, ess, nis
 
 
-class ParticleFilter:
+class ParticleFilter(CompiledFilter):
     """A particle filter of ``particles`` particles over the hyperstate, as ``model`` says,
     regularised by Liu-West's ``shrinkage`` and resampled below ``threshold`` times N
     effective particles. Its randomness comes from the generator given to ``start``."""
@@ -207,18 +207,12 @@ class ParticleFilter:
     def __init__(
         self, model: FilterModel, particles: int, shrinkage: float, threshold: float
     ) -> None:
-        self.model = model
+        super().__init__(model)
         self.n_particles = int(particles)
         self.shrinkage = float(shrinkage)
         self.threshold = float(threshold)
-        self.dt = float(model.dt)
-        self.std = np.sqrt(np.diag(np.asarray(model.process_cov, dtype=float)))
-        self.r_diag = np.diag(np.asarray(model.meas_cov, dtype=float)).copy()
-        self.lower = np.array(model.param_lower, dtype=float)
-        self.upper = np.array(model.param_upper, dtype=float)
-        self.channels = np.array(model.channels, dtype=np.int64)
-        self.timing = timing_flag(model.measurement_timing)
-        self.discretisation = discretisation_flag(model.discretisation)
+        self.std = np.sqrt(np.diag(self.q))
+        self.r_diag = np.diag(self.r).copy()
         self._rng = np.random.default_rng(0)
         self._cloud: tuple[np.ndarray, np.ndarray] | None = None
         self._last: GaussianBelief | None = None
@@ -248,7 +242,7 @@ class ParticleFilter:
         normals = self._rng.standard_normal((self.n_particles, N_RANDOM))
         particles, log_weights, mean, cov, repairs, ess, nis = pf_step(
             particles, log_weights, np.asarray(u, dtype=float), np.asarray(z, dtype=float),
-            self.dt, self.std, self.r_diag, self.lower, self.upper, self.discretisation,
+            self.dt, self.std, self.r_diag, self.lower, self.upper, self.discretisation_flag,
             self.channels, self.timing, normals, float(self._rng.random()), self.shrinkage,
             self.threshold,
         )  # fmt: skip

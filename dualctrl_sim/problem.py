@@ -122,13 +122,19 @@ class PushData(NamedTuple):
 
 
 @njit(cache=True)
-def _generate(d, mean, cov, u, normals):
-    """G(b, u) as a kernel: the UKF update on a simulated observation (its randomness the
-    ``noise_size`` standard normals given), and R(b.mean, u)."""
-    z = _simulated_observation(
+def _observe(d, mean, cov, u, normals):
+    """The simulated observation of one generative step, with the push's settings."""
+    return _simulated_observation(
         mean, cov, u, normals, d.dt, d.noise_std, d.meas_std, d.lower, d.upper,
         d.discretisation, d.channels, d.timing,
     )  # fmt: skip
+
+
+@njit(cache=True)
+def _generate(d, mean, cov, u, normals):
+    """G(b, u) as a kernel: the UKF update on a simulated observation (its randomness the
+    ``noise_size`` standard normals given), and R(b.mean, u)."""
+    z = _observe(d, mean, cov, u, normals)
     new_mean, new_cov, _, _ = ukf_step(
         mean, cov, u, z, d.dt, d.q, d.r, d.wm, d.wc, d.gamma, d.lower, d.upper,
         d.discretisation, d.channels, d.timing,
@@ -139,10 +145,7 @@ def _generate(d, mean, cov, u, normals):
 @njit(cache=True)
 def _generate_iukf(d, mean, cov, u, normals):
     """``_generate`` with the iterated UKF's update."""
-    z = _simulated_observation(
-        mean, cov, u, normals, d.dt, d.noise_std, d.meas_std, d.lower, d.upper,
-        d.discretisation, d.channels, d.timing,
-    )  # fmt: skip
+    z = _observe(d, mean, cov, u, normals)
     new_mean, new_cov, _, _ = iukf_step(
         mean, cov, u, z, d.dt, d.q, d.r, d.wm, d.wc, d.gamma, d.lower, d.upper,
         d.discretisation, d.channels, d.timing, d.iterations, d.line_search, d.project,
@@ -153,10 +156,7 @@ def _generate_iukf(d, mean, cov, u, normals):
 @njit(cache=True)
 def _generate_ekf(d, mean, cov, u, normals):
     """``_generate`` with the EKF's update."""
-    z = _simulated_observation(
-        mean, cov, u, normals, d.dt, d.noise_std, d.meas_std, d.lower, d.upper,
-        d.discretisation, d.channels, d.timing,
-    )  # fmt: skip
+    z = _observe(d, mean, cov, u, normals)
     new_mean, new_cov, _, _ = ekf_step(
         mean, cov, u, z, d.dt, d.q, d.r, d.lower, d.upper, d.channels, d.timing
     )

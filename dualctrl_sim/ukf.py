@@ -216,14 +216,20 @@ def finalise_belief(mean: np.ndarray, cov: np.ndarray, lower: np.ndarray, upper:
     """Truncate the parameter means, symmetrise and, if needed, repair ``cov`` (in place);
     returns the number of repairs (0 or 1)."""
     clip_parameters_into(mean, lower, upper)
-    n = cov.shape[0]
+    symmetrise_into(cov)
+    chol = np.empty(cov.shape)
+    return factor_or_repair(cov, chol)
+
+
+@njit(cache=True, error_model="numpy")
+def symmetrise_into(a: np.ndarray) -> None:
+    """Replace square ``a`` (in place) by ``(a + a^T) / 2``."""
+    n = a.shape[0]
     for i in range(n):
         for j in range(i + 1, n):
-            s = 0.5 * (cov[i, j] + cov[j, i])
-            cov[i, j] = s
-            cov[j, i] = s
-    chol = np.empty((n, n))
-    return factor_or_repair(cov, chol)
+            s = 0.5 * (a[i, j] + a[j, i])
+            a[i, j] = s
+            a[j, i] = s
 
 
 @njit(cache=True, error_model="numpy")
@@ -322,6 +328,43 @@ def map_sigma_points(
 
 
 @njit(cache=True, error_model="numpy")
+def predict_sigma_points(
+    mean: np.ndarray, cov: np.ndarray, u: np.ndarray, dt: float, q: np.ndarray,
+    wm: np.ndarray, wc: np.ndarray, gamma: float, lower: np.ndarray, upper: np.ndarray,
+    discretisation: int,
+) -> tuple[np.ndarray, np.ndarray, int, np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
+    """The UKF's prediction: sigma points of the prior propagated through ``f`` (the
+    discretisation as a constant, so the Euler path compiles as it would without the
+    choice). The predicted mean, covariance (with ``Q``), the repairs the prior's
+    factorisation needed, the prior's sigma points, and the propagated points' deviations
+    from the predicted mean, plain and weighted (component-major)."""
+    n = mean.shape[0]
+    ns = 2 * n + 1
+    repairs = 0
+    chol = np.empty((n, n))
+    sig = np.empty((ns, n))
+    sig_f = np.empty((ns, n))
+    if not cholesky_lower_into(cov, chol):
+        repairs += factor_or_repair(cov.copy(), chol)
+    sigma_points_into(mean, chol, gamma, sig)
+    unused = np.empty(0, dtype=np.int64)  # the channels, which f does not need
+    if discretisation == ZOH:
+        map_sigma_points(sig, u, dt, lower, upper, False, ZOH, unused, sig_f)
+    else:
+        map_sigma_points(sig, u, dt, lower, upper, False, EULER, unused, sig_f)
+    x_pred = weighted_mean(sig_f, wm)
+    dev = np.empty((n, ns))
+    wdev = np.empty((n, ns))
+    deviations_into(sig_f, x_pred, wc, dev, wdev)
+    p_pred = np.empty((n, n))
+    weighted_outer_into(wdev, dev, p_pred, True)
+    for a in range(n):
+        for b in range(n):
+            p_pred[a, b] += q[a, b]
+    return x_pred, p_pred, repairs, sig, dev, wdev
+
+
+@njit(cache=True, error_model="numpy")
 def ukf_step(
     mean: np.ndarray,
     cov: np.ndarray,
@@ -347,30 +390,11 @@ def ukf_step(
     n = mean.shape[0]
     nz = z.shape[0]
     ns = 2 * n + 1
-    repairs = 0
+    x_pred, p_pred, repairs, sig, dev_x, wdev_x = predict_sigma_points(
+        mean, cov, u, dt, q, wm, wc, gamma, lower, upper, discretisation
+    )
     chol = np.empty((n, n))
-    sig = np.empty((ns, n))
-    sig_f = np.empty((ns, n))
     sig_h = np.empty((ns, nz))
-
-    # Predict: propagate sigma points of the prior through f (the discretisation as a
-    # constant, so the Euler path compiles as it would without the choice).
-    if not cholesky_lower_into(cov, chol):
-        repairs += factor_or_repair(cov.copy(), chol)
-    sigma_points_into(mean, chol, gamma, sig)
-    if discretisation == ZOH:
-        map_sigma_points(sig, u, dt, lower, upper, False, ZOH, channels, sig_f)
-    else:
-        map_sigma_points(sig, u, dt, lower, upper, False, EULER, channels, sig_f)
-    x_pred = weighted_mean(sig_f, wm)
-    dev_x = np.empty((n, ns))
-    wdev_x = np.empty((n, ns))
-    deviations_into(sig_f, x_pred, wc, dev_x, wdev_x)
-    p_pred = np.empty((n, n))
-    weighted_outer_into(wdev_x, dev_x, p_pred, True)
-    for a in range(n):
-        for b in range(n):
-            p_pred[a, b] += q[a, b]
 
     # Update. After the step: redraw sigma points from the prediction and pass them through
     # h. Before it: h of the prior's own sigma points, whose images under f are the
@@ -476,30 +500,43 @@ def divergence_statistic(error: np.ndarray, cov: np.ndarray) -> float:
 # ----------------------------------------------------------------------------------------
 
 
-class UKF:
-    """UKF over the hyperstate for the paper's model with additive noise, as ``model`` says,
-    run by ``backend`` (one of ``BACKENDS``)."""
+class CompiledFilter:
+    """What every compiled estimator of the hyperstate takes from its ``FilterModel``, as
+    its kernels take it: the step, the noise covariances, the bounds, the measured channels
+    and the flags of the discretisation and the measurement's timing. Its belief is all of
+    its state, so ``start`` has nothing to do (a particle filter's does)."""
 
-    def __init__(self, model: FilterModel, backend: str = "fast") -> None:
-        if backend not in BACKENDS:
-            raise ValueError(f"unknown UKF backend {backend!r}; choose from {list(BACKENDS)}")
+    def __init__(self, model: FilterModel) -> None:
         self.model = model
         self.discretisation = model.discretisation
-        self._discretisation_flag = discretisation_flag(model.discretisation)
+        self.discretisation_flag = discretisation_flag(model.discretisation)
+        self.timing = timing_flag(model.measurement_timing)
         self.dt = float(model.dt)
         self.q = np.array(model.process_cov, dtype=float)
         self.r = np.array(model.meas_cov, dtype=float)
         self.lower = np.array(model.param_lower, dtype=float)
         self.upper = np.array(model.param_upper, dtype=float)
-        self.settings = model.sigma_points
         self.channels = np.array(model.channels, dtype=np.int64)
         if self.r.shape != (self.channels.size, self.channels.size):
             raise ValueError(
                 f"meas_cov has shape {self.r.shape}, expected {(self.channels.size,) * 2} "
                 "for the measured channels"
             )
+
+    def start(self, belief: GaussianBelief, rng: np.random.Generator) -> None:
+        """Nothing to set up: the filter's belief is all of its state."""
+
+
+class UKF(CompiledFilter):
+    """UKF over the hyperstate for the paper's model with additive noise, as ``model`` says,
+    run by ``backend`` (one of ``BACKENDS``)."""
+
+    def __init__(self, model: FilterModel, backend: str = "fast") -> None:
+        if backend not in BACKENDS:
+            raise ValueError(f"unknown UKF backend {backend!r}; choose from {list(BACKENDS)}")
+        super().__init__(model)
+        self.settings = model.sigma_points
         self.backend = backend
-        self.timing = timing_flag(model.measurement_timing)
         if backend == "filterpy" and self.timing != AFTER:
             raise ValueError(
                 "the filterpy UKF measures after the step only (measurement_timing 'after')"
@@ -507,15 +544,12 @@ class UKF:
         self.wm, self.wc, self.gamma = self.settings.weights(N_HYPER)
         self._filterpy = _make_filterpy_filter(self) if backend == "filterpy" else None
 
-    def start(self, belief: GaussianBelief, rng: np.random.Generator) -> None:
-        """Nothing to set up: the UKF's belief is all of its state."""
-
     def step(self, belief: GaussianBelief, u: np.ndarray, z: np.ndarray) -> FilterStep:
         """Predict with input ``u`` and update with the observation ``z`` it produced."""
         if self._filterpy is None:
             mean, cov, repairs, nis = ukf_step(
                 belief.mean, belief.cov, u, z, self.dt, self.q, self.r, self.wm, self.wc,
-                self.gamma, self.lower, self.upper, self._discretisation_flag, self.channels,
+                self.gamma, self.lower, self.upper, self.discretisation_flag, self.channels,
                 self.timing,
             )  # fmt: skip
             return FilterStep(GaussianBelief(mean, cov), repairs, nis)
@@ -552,7 +586,7 @@ def _make_filterpy_filter(ukf: UKF):
         dim_z=ukf.channels.size,
         dt=ukf.dt,
         hx=lambda x, u: h_compiled(_truncated(x, ukf), u)[ukf.channels],
-        fx=lambda x, dt, u: step_compiled(_truncated(x, ukf), u, dt, ukf._discretisation_flag),
+        fx=lambda x, dt, u: step_compiled(_truncated(x, ukf), u, dt, ukf.discretisation_flag),
         points=points,
     )
     kf.Q = ukf.q.copy()

@@ -216,14 +216,19 @@ class FilterTrace:
     ess: np.ndarray
     failed: bool = False
 
+    @classmethod
+    def empty(cls, steps: int) -> FilterTrace:
+        """A trace of ``steps`` steps, all NaN until filled in."""
+        return cls(*(np.full(steps, np.nan) for _ in range(3)), np.full((steps, 5), np.nan),
+                   *(np.full(steps, np.nan) for _ in range(3)))  # fmt: skip
+
 
 def filter_episode(episode: RecordedEpisode, entry: EstimatorEntry) -> FilterTrace:
     """Run ``entry``'s estimator through ``episode`` from its prior."""
     scenario = episode.scenario.replace(**entry.overrides)
     estimator = make_estimator(scenario)
     steps = episode.inputs.shape[0]
-    trace = FilterTrace(*(np.full(steps, np.nan) for _ in range(3)), np.full((steps, 5), np.nan),
-                        *(np.full(steps, np.nan) for _ in range(3)))  # fmt: skip
+    trace = FilterTrace.empty(steps)
     estimator.start(episode.prior, episode_streams(scenario.seed, 0)["estimator"])
     belief = episode.prior
     for t in range(steps):

@@ -6,12 +6,12 @@ code 2."""
 from __future__ import annotations
 
 import argparse
-import os
 import shlex
 import sys
 import time
 from pathlib import Path
 
+from dualctrl_sim.outputs import unwritable_ancestor
 from dualctrl_sim.scenario import ConfigError
 
 DESCRIPTION = """\
@@ -70,8 +70,6 @@ def _check_folder(path: Path) -> None:
     """Fail now, before any work, unless ``path`` is (or can be made) a writable folder."""
     if path.exists() and not path.is_dir():
         raise ConfigError(f"--out: {path} is a file, not a folder")
-    existing = path.absolute()
-    while not existing.exists():
-        existing = existing.parent
-    if not existing.is_dir() or not os.access(existing, os.W_OK | os.X_OK):
+    existing = unwritable_ancestor(path)
+    if existing is not None:
         raise ConfigError(f"--out: cannot write to {path} ({existing} is not a writable folder)")

@@ -5,13 +5,13 @@ are raised as ConfigError, which the CLI turns into one line and exit code 2."""
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 import time
 from pathlib import Path
 
 from dualctrl_sim.experiments.commands import add_executor_options
 from dualctrl_sim.experiments.executors import check_options
+from dualctrl_sim.outputs import unwritable_ancestor
 from dualctrl_sim.scenario import ConfigError
 
 EXIT_FAILED_EPISODES = 1
@@ -105,8 +105,6 @@ def _check_output(path: Path) -> None:
         raise ConfigError(f"--out: expected a path ending in .toml, got {path}")
     if path.is_dir():
         raise ConfigError(f"--out: {path} is a folder")
-    existing = path.absolute().parent
-    while not existing.exists():
-        existing = existing.parent
-    if not existing.is_dir() or not os.access(existing, os.W_OK | os.X_OK):
+    existing = unwritable_ancestor(path.absolute().parent)
+    if existing is not None:
         raise ConfigError(f"--out: cannot write to {path} ({existing} is not a writable folder)")
