@@ -16,7 +16,6 @@ from pathlib import Path
 import numpy as np
 
 from dualctrl_sim.model import (
-    DISCRETISATIONS,
     REWARD_PRESETS,
     f_compiled,
     f_reference,
@@ -44,8 +43,12 @@ def median_us(fn: Callable[[], object], repeats: int, warmup: int = 20) -> float
 # preset), for checking the MPC solvers against a reference (tests/test_l1_simplex.py and
 # scripts/simplex_benchmark.py --highs).
 MPC_HORIZONS = (4, 12, 20, 24)
+# The discretisations of the physics; the authors' code's step is left out: with its
+# position coefficient dt - (dt mu)^2 / m, the low-mass class's LPs are beyond HiGHS's own
+# numerics at long horizons (status 4), so there is no reference to check against.
+MPC_DISCRETISATIONS = ("euler", "zoh")
 MPC_CLASSES = tuple(
-    itertools.product(MPC_HORIZONS, (False, True), DISCRETISATIONS, sorted(REWARD_PRESETS))
+    itertools.product(MPC_HORIZONS, (False, True), MPC_DISCRETISATIONS, sorted(REWARD_PRESETS))
 )
 
 
@@ -62,7 +65,7 @@ def mpc_instances(
 
     problems = {
         (d, p): BoxPushProblem(build_scenario({"discretisation": d, "reward_preset": p}))
-        for d in DISCRETISATIONS
+        for d in MPC_DISCRETISATIONS
         for p in REWARD_PRESETS
     }
     lower = Scenario().param_lower_bound
@@ -82,7 +85,7 @@ def _ukf_case(scenario: Scenario, rng: np.random.Generator):
     g = rng.normal(size=(11, 11)) * 0.05
     cov = g @ g.T + 0.01 * np.eye(11)
     u = np.array([2.0, -1.0, 0.5])
-    z = h_reference(f_reference(mean + 0.01, u, scenario.dt), u)
+    z = h_reference(f_reference(mean + 0.01, u, scenario.dt), u)[list(scenario.channels)]
     return GaussianBelief(mean, cov), u, z
 
 

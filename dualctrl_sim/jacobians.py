@@ -59,7 +59,7 @@ def f_jacobian(xi: np.ndarray, u: np.ndarray, dt: float) -> np.ndarray:
 
 @njit(cache=True, error_model="numpy")
 def h_jacobian(xi: np.ndarray, u: np.ndarray) -> np.ndarray:
-    """``dh/dxi`` of the 9-d measurement at ``xi`` (9 x 11)."""
+    """``dh/dxi`` of all 12 channels of the measurement at ``xi`` (12 x 11)."""
     c, s, rx, ry, ax, ay, alpha, dal_th, dal_rbx, dal_rby, dal_j = _partials(xi, u)
     m, mu, w = xi[6], xi[7], xi[5]
     w2 = w * w
@@ -107,4 +107,13 @@ def h_jacobian(xi: np.ndarray, u: np.ndarray) -> np.ndarray:
     jac[8, 8] = dal_j
     jac[8, 9] = dal_rbx
     jac[8, 10] = dal_rby
+    # The authors' code's: the centre of mass's accelerations, and alpha - mu_v omega / m.
+    for row, v, a in ((9, 3, ax), (10, 4, ay)):
+        jac[row, v] = -mu / m
+        jac[row, 6] = -a / m
+        jac[row, 7] = -xi[v] / m
+    jac[11, :] = jac[8, :]
+    jac[11, 5] = -mu / m
+    jac[11, 6] = mu * w / (m * m)
+    jac[11, 7] = -w / m
     return jac

@@ -18,7 +18,10 @@ these equations (``DISCRETISATIONS``; the scenario picks one):
 - ``zoh``: the step under an input held over ``dt``. The translation is exact; the torque
   coupling ``r(theta) x F`` is integrated along ``theta + omega t`` (the box turning at a
   constant rate) over each of ``ZOH_TURN_INTERVALS`` intervals, so what it still neglects is
-  the angular acceleration's effect on the angle within an interval.
+  the angular acceleration's effect on the angle within an interval;
+- ``authors``: the step of the authors' code (``SSM.jl`` ``f``), not a discretisation of
+  these equations: friction slows the rotation too (by ``dt mu_v / m``), and the pose moves
+  by ``(dt - (dt mu_v)^2 / m) v + dt^2 / 2 F / m`` (the angle likewise, over ``J``).
 
 Every function exists twice: a plain-Python reference (``*_reference``) that reads like the
 equations, and a numba-compiled version used on the hot paths; the tests hold them equal.
@@ -38,25 +41,44 @@ PX, PY, TH, VX, VY, OM, M, MU, J, RBX, RBY = range(11)
 N_HYPER = 11
 N_STATE = 6
 N_PARAM = 5
-N_OBS = 9
+N_OBS = 12  # the paper's 9 channels, then the 3 the authors' measurement has instead
 N_INPUT = 3
 
 HYPERSTATE_NAMES = ("px", "py", "ptheta", "vx", "vy", "omega", "m", "mu_v", "J", "rbx", "rby")
 PARAM_NAMES = HYPERSTATE_NAMES[N_STATE:]
-OBS_NAMES = ("cx", "cy", "ptheta", "cvx", "cvy", "omega", "cax", "cay", "alpha")
+# h's channels: the paper's contact-point kinematics (the first 9), then the authors' code's
+# three accelerations (``SSM.jl`` ``h``): the centre of mass's, without the offset's terms,
+# and an angular acceleration slowed by friction as the authors' step slows the rotation.
+OBS_NAMES = (
+    "cx", "cy", "ptheta", "cvx", "cvy", "omega", "cax", "cay", "alpha", "ax", "ay", "alpha_f"
+)  # fmt: skip
 INPUT_NAMES = ("Fx", "Fy", "T")
-# What the robot measures: channels of h (indices into OBS_NAMES), by name. "full" is the
-# paper's nine; "no-accel" drops the accelerations; "pose" keeps the contact point's
+# What each measurement model measures, by sensor set: channels of h (indices into
+# OBS_NAMES). "contact" is the paper's: the contact point's position, velocity and
+# acceleration with the angle and its rates; "authors" the authors' code's, which shares
+# the first six and has the centre of mass's accelerations instead. In either, "full" is
+# all nine, "no-accel" drops the accelerations and "pose" keeps the contact point's
 # position and the angle.
+MEASUREMENTS = ("contact", "authors")
 SENSOR_SETS: dict[str, tuple[int, ...]] = {
-    "full": tuple(range(N_OBS)),
+    "full": tuple(range(9)),
     "no-accel": tuple(range(6)),
     "pose": (0, 1, 2),
 }
+_AUTHORS_ACCELERATIONS = {6: 9, 7: 10, 8: 11}
+
+
+def measured_channels(sensors: str, measurement: str) -> tuple[int, ...]:
+    """The channels of h that ``sensors`` measure under the ``measurement`` model."""
+    channels = SENSOR_SETS[sensors]
+    if measurement == "authors":
+        return tuple(_AUTHORS_ACCELERATIONS.get(k, k) for k in channels)
+    return channels
+
 
 # Discretisations of the continuous physics; a name's index is the flag the kernels take.
-DISCRETISATIONS = ("euler", "zoh")
-EULER, ZOH = range(2)
+DISCRETISATIONS = ("euler", "zoh", "authors")
+EULER, ZOH, AUTHORS = range(3)
 # The zoh step integrates the torque coupling along the turn at a constant rate over this
 # many intervals of the step. Against a fine RK4, the error on omega's change over 300
 # scenario-like cases (tests/test_discretisation.py) is, at the median / 95th percentile:
@@ -133,6 +155,23 @@ def f_reference(xi: np.ndarray, u: np.ndarray, dt: float) -> np.ndarray:
     return out
 
 
+def f_authors_reference(xi: np.ndarray, u: np.ndarray, dt: float) -> np.ndarray:
+    """One step of the authors' code's model (``SSM.jl`` ``f``): every velocity, the angular
+    one included, decays by ``1 - dt mu_v / m``; the pose moves by ``dt - (dt mu_v)^2 / m``
+    times the velocity plus ``dt^2 / 2`` times the input over the mass (the inertia for the
+    angle). Parameters unchanged."""
+    m, mu, inertia = xi[M], xi[MU], xi[J]
+    decay = 1.0 - dt * mu / m
+    carry = dt - (dt * mu) ** 2 / m
+    _, _, alpha = accelerations_reference(xi, u)
+    torque = alpha * inertia
+    out = np.array(xi, dtype=float)
+    for p, v, push, mass in ((PX, VX, u[0], m), (PY, VY, u[1], m), (TH, OM, torque, inertia)):
+        out[v] = decay * xi[v] + dt / mass * push
+        out[p] = xi[p] + carry * xi[v] + dt**2 / (2.0 * mass) * push
+    return out
+
+
 def _held_input_integrals_reference(z: complex) -> tuple[complex, complex]:
     """``E1(z) = (e^z - 1) / z`` and ``E2(z) = (e^z - 1 - z) / z^2``: over a step ``dt``,
     ``int_0^dt e^(z t / dt) dt = dt E1(z)`` and its double integral is ``dt^2 E2(z)``. Near
@@ -181,8 +220,9 @@ def _zoh_interval_reference(xi: np.ndarray, u: np.ndarray, dt: float) -> np.ndar
 
 
 def h_reference(xi: np.ndarray, u: np.ndarray) -> np.ndarray:
-    """The paper's 9-d measurement: contact-point position, velocity and acceleration,
-    with the angle, angular velocity and angular acceleration."""
+    """All 12 channels of h (``OBS_NAMES``): the paper's 9-d measurement (contact-point
+    position, velocity and acceleration, with the angle, angular velocity and angular
+    acceleration), then the authors' code's accelerations."""
     ax, ay, alpha = accelerations_reference(xi, u)
     c, s = math.cos(xi[TH]), math.sin(xi[TH])
     rx = c * xi[RBX] - s * xi[RBY]
@@ -199,6 +239,9 @@ def h_reference(xi: np.ndarray, u: np.ndarray) -> np.ndarray:
             ax - alpha * ry - w * w * rx,  # a + alpha x r + omega x (omega x r)
             ay + alpha * rx - w * w * ry,
             alpha,
+            ax,  # the authors' code's: the centre of mass's accelerations, and
+            ay,
+            alpha - xi[MU] / xi[M] * w,  # the rotation slowed as its step slows it
         ]
     )
 
@@ -260,6 +303,29 @@ def h_trig_into(xi: np.ndarray, u: np.ndarray, c: float, s: float, out: np.ndarr
     out[6] = ax - alpha * ry - w * w * rx
     out[7] = ay + alpha * rx - w * w * ry
     out[8] = alpha
+    out[9] = ax
+    out[10] = ay
+    out[11] = alpha - xi[7] / xi[6] * w
+
+
+@njit(cache=True, error_model="numpy")
+def f_authors_trig_into(
+    xi: np.ndarray, u: np.ndarray, dt: float, c: float, s: float, out: np.ndarray
+) -> None:
+    """Compiled ``f_authors_reference`` with ``cos``/``sin`` of the angle given; writes into
+    ``out`` (not aliasing ``xi``)."""
+    rx = c * xi[9] - s * xi[10]
+    ry = s * xi[9] + c * xi[10]
+    inv_m = 1.0 / xi[6]
+    inv_j = 1.0 / xi[8]
+    decay = 1.0 - dt * xi[7] * inv_m
+    carry = dt - (dt * xi[7]) ** 2 * inv_m
+    torque = u[2] + rx * u[1] - ry * u[0]
+    for p, v, push, inv_mass in ((0, 3, u[0], inv_m), (1, 4, u[1], inv_m), (2, 5, torque, inv_j)):
+        out[v] = decay * xi[v] + dt * inv_mass * push
+        out[p] = xi[p] + carry * xi[v] + 0.5 * dt * dt * inv_mass * push
+    for i in range(6, 11):
+        out[i] = xi[i]
 
 
 @njit(cache=True, error_model="numpy")
@@ -285,7 +351,7 @@ def f_compiled(xi: np.ndarray, u: np.ndarray, dt: float) -> np.ndarray:
 @njit(cache=True, error_model="numpy")
 def h_compiled(xi: np.ndarray, u: np.ndarray) -> np.ndarray:
     """Compiled ``h_reference`` returning a new array."""
-    out = np.empty(9)
+    out = np.empty(N_OBS)
     h_into(xi, u, out)
     return out
 
@@ -431,9 +497,13 @@ def f_zoh_compiled(xi: np.ndarray, u: np.ndarray, dt: float) -> np.ndarray:
 @njit(cache=True, error_model="numpy")
 def step_compiled(xi: np.ndarray, u: np.ndarray, dt: float, discretisation: int) -> np.ndarray:
     """The model's step under ``discretisation`` (``EULER``: ``f_compiled``, ``ZOH``:
-    ``f_zoh_compiled``), returning a new array."""
+    ``f_zoh_compiled``, ``AUTHORS``: the authors' code's step), returning a new array."""
     if discretisation == ZOH:
         return f_zoh_compiled(xi, u, dt)
+    if discretisation == AUTHORS:
+        out = np.empty(11)
+        f_authors_trig_into(xi, u, dt, math.cos(xi[2]), math.sin(xi[2]), out)
+        return out
     return f_compiled(xi, u, dt)
 
 
@@ -485,6 +555,28 @@ def linear_dynamics_zoh(xi_hat: np.ndarray, dt: float) -> tuple[np.ndarray, np.n
     b = np.zeros((N_STATE, N_INPUT))
     b[0, 0] = b[1, 1] = dt * dt * phi2 / m
     b[3, 0] = b[4, 1] = dt * phi1 / m
+    coupling = (-ry / inertia, rx / inertia, 1.0 / inertia)
+    for k in range(N_INPUT):
+        b[5, k] = dt * coupling[k]
+        b[2, k] = 0.5 * dt * dt * coupling[k]
+    return a, b
+
+
+@njit(cache=True, error_model="numpy")
+def linear_dynamics_authors(xi_hat: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """``(A, B)`` of the authors' code's step (``f_authors_reference``) at ``xi_hat``
+    (parameters and the angle of the torque coupling frozen): exactly linear then, as
+    ``linear_dynamics`` is for the Euler step."""
+    m, mu, inertia = xi_hat[M], xi_hat[MU], xi_hat[J]
+    c, s = math.cos(xi_hat[TH]), math.sin(xi_hat[TH])
+    rx = c * xi_hat[RBX] - s * xi_hat[RBY]
+    ry = s * xi_hat[RBX] + c * xi_hat[RBY]
+    a = np.eye(N_STATE)
+    a[0, 3] = a[1, 4] = a[2, 5] = dt - (dt * mu) ** 2 / m
+    a[3, 3] = a[4, 4] = a[5, 5] = 1.0 - dt * mu / m
+    b = np.zeros((N_STATE, N_INPUT))
+    b[0, 0] = b[1, 1] = 0.5 * dt * dt / m
+    b[3, 0] = b[4, 1] = dt / m
     coupling = (-ry / inertia, rx / inertia, 1.0 / inertia)
     for k in range(N_INPUT):
         b[5, k] = dt * coupling[k]

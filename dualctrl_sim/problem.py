@@ -16,6 +16,7 @@ from numba import njit
 from dualctrl_sim.ekf import ekf_step
 from dualctrl_sim.iukf import iukf_step
 from dualctrl_sim.model import (
+    AUTHORS,
     N_HYPER,
     N_STATE,
     ZOH,
@@ -24,6 +25,7 @@ from dualctrl_sim.model import (
     expected_reward_compiled,
     h_compiled,
     linear_dynamics,
+    linear_dynamics_authors,
     linear_dynamics_zoh,
     reward_compiled,
     step_compiled,
@@ -55,13 +57,17 @@ def _simulated_observation(
     discretisation: int,
     channels: np.ndarray,
     timing: int,
+    authors: bool,
 ) -> np.ndarray:
     """The observation of one simulated step from ``N(mean, cov)``: a hyperstate drawn from
     the belief (parameters truncated), stepped by ``f`` (as ``discretisation`` says),
     perturbed by the process noise (parameters truncated again) and observed by the measured
     ``channels`` of ``h`` with sensor noise, after the step or before it as ``timing`` says;
     ``normals`` holds the standard normal draws in that order (``noise_size`` of them). A
-    covariance that is not positive definite is sampled through its repaired copy."""
+    covariance that is not positive definite is sampled through its repaired copy.
+    ``authors``: the authors' code's instead (``POMDP_2D.jl`` ``observation``), ``h`` of the
+    drawn hyperstate stepped by ``f``, with neither process nor sensor noise, whatever the
+    timing."""
     n = mean.shape[0]
     chol = np.empty((n, n))
     if not cholesky_lower_into(cov, chol):
@@ -71,6 +77,9 @@ def _simulated_observation(
         for j in range(i + 1):
             xi[i] += chol[i, j] * normals[j]
     clip_parameters_into(xi, lower, upper)
+    if authors:
+        full = h_compiled(step_compiled(xi, u, dt, discretisation), u)
+        return full[channels]
     if timing == BEFORE:
         full = h_compiled(xi, u)
     else:
@@ -93,10 +102,12 @@ class PushData(NamedTuple):
     """What the compiled kernels of the push need: the step, the noise standard
     deviations of the generative model, the parameter bounds, the UKF's noise and weights,
     the reward weights, the input bound, the terminal covariance trace, the model's
-    discretisation (``EULER`` or ``ZOH``), the measured channels of ``h``, the measurement's
-    timing (``AFTER`` or ``BEFORE`` the step), the iterated UKF's iterations, line search
-    and projection, and whether a belief's reward is the reward's expectation over the
-    belief (else its value at the mean, the paper's)."""
+    discretisation (``EULER``, ``ZOH`` or ``AUTHORS``), the measured channels of ``h``, the
+    measurement's timing (``AFTER`` or ``BEFORE`` the step), the iterated UKF's iterations,
+    line search and projection, whether a belief's reward is the reward's expectation over
+    the belief (else its value at the mean, the paper's), whether the UKF truncates its
+    sigma points, whether the simulated observation is the authors' code's, and whether
+    MPC's linear model has the offset's torque coupling."""
 
     dt: float
     noise_std: np.ndarray
@@ -119,6 +130,9 @@ class PushData(NamedTuple):
     line_search: bool
     project: bool
     expected_reward: bool
+    truncate: bool
+    authors_observation: bool
+    torque_coupling: bool
 
 
 @njit(cache=True)
@@ -126,7 +140,7 @@ def _observe(d, mean, cov, u, normals):
     """The simulated observation of one generative step, with the push's settings."""
     return _simulated_observation(
         mean, cov, u, normals, d.dt, d.noise_std, d.meas_std, d.lower, d.upper,
-        d.discretisation, d.channels, d.timing,
+        d.discretisation, d.channels, d.timing, d.authors_observation,
     )  # fmt: skip
 
 
@@ -137,7 +151,7 @@ def _generate(d, mean, cov, u, normals):
     z = _observe(d, mean, cov, u, normals)
     new_mean, new_cov, _, _ = ukf_step(
         mean, cov, u, z, d.dt, d.q, d.r, d.wm, d.wc, d.gamma, d.lower, d.upper,
-        d.discretisation, d.channels, d.timing,
+        d.discretisation, d.channels, d.timing, d.truncate,
     )  # fmt: skip
     return new_mean, new_cov, _reward(d, mean, cov, u)
 
@@ -191,13 +205,20 @@ def _reward(d, mean, cov, u):
 @njit(cache=True)
 def _linearise(d, estimate):
     """The linear model of the discretised step at ``estimate``, its parameters truncated to
-    their bounds."""
+    their bounds; without the offset's torque coupling (the inputs' terms on the angle and
+    its rate from the forces) unless ``torque_coupling``, as the authors' code's MPC."""
     xi = estimate.copy()
     clip_parameters_into(xi, d.lower, d.upper)
     if d.discretisation == ZOH:
         a, b = linear_dynamics_zoh(xi, d.dt)
+    elif d.discretisation == AUTHORS:
+        a, b = linear_dynamics_authors(xi, d.dt)
     else:
         a, b = linear_dynamics(xi, d.dt)
+    if not d.torque_coupling:
+        for row in (2, 5):
+            b[row, 0] = 0.0
+            b[row, 1] = 0.0
     return a, b, xi[:N_STATE].copy(), d.state_w, d.input_w, d.u_max
 
 
@@ -229,7 +250,8 @@ class BoxPushProblem:
             float(scenario.terminal_cov_trace), discretisation_flag(f.discretisation),
             np.array(f.channels, dtype=np.int64), timing_flag(f.measurement_timing),
             scenario.iukf_iterations, scenario.iukf_line_search, scenario.iukf_project_bounds,
-            scenario.belief_reward == "expected",
+            scenario.belief_reward == "expected", bool(f.truncate_sigma_points),
+            scenario.tree_simulated_observation == "authors", scenario.mpc_torque_coupling,
         )  # fmt: skip
         self.noise_size = noise_size(len(f.channels))
         self._generator = GENERATORS[scenario.estimator]

@@ -26,17 +26,21 @@ import numpy as np
 
 from dualctrl_sim.domains import Choice, ConfigError, Domain, Flag, Integer, Real, Text, Vector
 from dualctrl_sim.model import (
+    DISCRETISATIONS,
+    MEASUREMENTS,
     N_HYPER,
     N_PARAM,
     N_STATE,
     REWARD_PRESETS,
     SENSOR_SETS,
     RewardWeights,
+    measured_channels,
 )
 from dualctrl_sim.ukf import BACKENDS, MEASUREMENT_TIMINGS, UKF, FilterModel, UKFSettings
 from planners.base import GaussianBelief
 from planners.rollout import RolloutSettings
 from planners.tree_search import (
+    EXPANSION_VALUES,
     EXPLORATION_SCALES,
     PAPER_ALPHA,
     PAPER_ITERATIONS,
@@ -49,7 +53,7 @@ from planners.tree_search import (
 __all__ = ["ConfigError", "Scenario", "build_scenario", "load_toml", "read_toml"]
 
 TRUTHS = ("linear", "mujoco")
-DISCRETISATIONS = ("euler", "zoh")
+TREE_OBSERVATIONS = ("noisy", "authors")
 LEAF_VALUES = ("immediate", "rollout", "mpc", "mpc-rollout")
 RANDOM_ACTIONS = ("independent", "diagonal")
 # Which side of the initial parameter error is drawn from the prior: the true parameters
@@ -105,8 +109,9 @@ class Scenario:
     )
     discretisation: str = setting(
         "euler", Choice(DISCRETISATIONS),
-        "how the model steps the continuous physics over dt: the paper's explicit Euler step "
-        "or the exact step under a zero-order-held input",
+        "how the model steps the continuous physics over dt: the paper's explicit Euler step, "
+        "the exact step under a zero-order-held input, or the authors' code's step (friction "
+        "on the rotation too, dt^2 input terms; docs/FIDELITY.md)",
         option="discretisation", group="world",
     )  # fmt: skip
     u_max: float = setting(5.0, _POSITIVE, "the bound on each input's magnitude (N, N m)")
@@ -158,6 +163,13 @@ class Scenario:
         "the measured channels of h, for the truth, the filter and the tree alike: all nine "
         "(the paper), all but the accelerations, or the contact point's position and the angle",
         option="sensors", group="world",
+    )  # fmt: skip
+    measurement: str = setting(
+        "contact", Choice(MEASUREMENTS),
+        "the measurement model h, for the truth, the filter and the tree alike: the paper's "
+        "contact-point kinematics, or the authors' code's (the centre of mass's accelerations "
+        "instead of the contact point's; linear truth only)",
+        option="measurement", group="world",
     )  # fmt: skip
     meas_noise: float = setting(
         0.0, _NON_NEGATIVE, "the truth's measurement noise variance (paper: none)"
@@ -244,9 +256,19 @@ class Scenario:
         "the episode filter's implementation: compiled, or filterpy (the reference)",
         option="ukf_backend", group="episode",
     )  # fmt: skip
+    ukf_truncate_sigma_points: bool = setting(
+        True, Flag(),
+        "the UKF evaluates f and h at its sigma points with their parameters truncated to the "
+        "bounds (false: raw, as the authors' code; estimator 'ukf' only)",
+    )  # fmt: skip
     mpc_horizon: int = setting(
         12, Integer(1, 100), "the MPC horizon (steps)", option="horizon", group="episode"
     )
+    mpc_torque_coupling: bool = setting(
+        True, Flag(),
+        "MPC's linear model (and the tree's MPC proposals) has the torque the forces make "
+        "about the centre of mass through the offset (false: the authors' code's, none)",
+    )  # fmt: skip
     mpc_solver: str = setting(
         "simplex", Choice(MPC_SOLVERS),
         "the MPC baselines' LP solver: the exact compiled simplex, or OSQP (docs/simplex.md)",
@@ -330,6 +352,18 @@ class Scenario:
         "independent", Choice(RANDOM_ACTIONS),
         "random proposals: each input uniform (the paper), or one number for all inputs "
         "(the authors' code)",
+    )  # fmt: skip
+    tree_simulated_observation: str = setting(
+        "noisy", Choice(TREE_OBSERVATIONS),
+        "the tree's simulated observation: the scenario's measurement of a belief sample "
+        "with process and sensor noise, or the authors' code's h(f(sample)) without noise, "
+        "whatever the measurement's timing",
+    )  # fmt: skip
+    tree_expansion_value: str = setting(
+        "mcts.jl", Choice(EXPANSION_VALUES),
+        "what an expansion returns up the path: r + discount V (MCTS.jl), or r + V "
+        "undiscounted, the node not updated, 0 where the depth runs out (MCTS.jl v0.2.0, "
+        "which the authors' code ran)",
     )  # fmt: skip
     tree_bounding: bool = setting(
         False, Flag(),
@@ -434,6 +468,7 @@ class Scenario:
             time_budget_ms=self.tree_time_budget_ms,
             exploration_scale=self.tree_exploration_scale,
             root_choice=self.tree_root_choice,
+            expansion_value=self.tree_expansion_value,
         )
 
     def rollout_settings(self) -> RolloutSettings:
@@ -473,7 +508,7 @@ class Scenario:
     @property
     def channels(self) -> tuple[int, ...]:
         """The measured channels of h (indices into ``model.OBS_NAMES``)."""
-        return SENSOR_SETS[self.sensors]
+        return measured_channels(self.sensors, self.measurement)
 
     @property
     def u_bound(self) -> np.ndarray:
@@ -503,6 +538,7 @@ class Scenario:
             self.discretisation,
             self.channels,
             self.measurement_timing,
+            self.ukf_truncate_sigma_points,
         )
 
     def make_ukf(self, backend: str | None = None, noise_factor: float = 1.0) -> UKF:
@@ -663,6 +699,16 @@ def _validate(s: Scenario) -> None:
     if s.ukf_backend == "filterpy" and s.estimator != "ukf":
         raise ConfigError(
             f"ukf_backend 'filterpy' is a UKF; it cannot run estimator {s.estimator!r}"
+        )
+    if s.truth == "mujoco" and s.measurement != "contact":
+        raise ConfigError(
+            "measurement 'authors' is measured by the linear truth only; the MuJoCo world's "
+            "sensors measure the contact point (measurement 'contact')"
+        )
+    if not s.ukf_truncate_sigma_points and (s.estimator != "ukf" or s.ukf_backend != "fast"):
+        raise ConfigError(
+            "ukf_truncate_sigma_points = false is a setting of the compiled UKF (estimator "
+            "'ukf', ukf_backend 'fast')"
         )
     if s.estimator == "ekf" and s.discretisation != "euler":
         raise ConfigError(

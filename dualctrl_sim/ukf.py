@@ -31,12 +31,14 @@ import numpy as np
 from numba import njit
 
 from dualctrl_sim.model import (
+    AUTHORS,
     EULER,
     N_HYPER,
     N_OBS,
     ZOH,
     clip_parameters_into,
     discretisation_flag,
+    f_authors_trig_into,
     f_trig_into,
     f_zoh_trig_into,
     h_compiled,
@@ -91,8 +93,9 @@ class FilterModel:
     measurement noise covariances (``meas_cov`` over the measured channels), the
     parameters' truncation bounds, the sigma points, which ``channels`` of ``h`` (indices
     into ``model.OBS_NAMES``) are measured and when (``measurement_timing``, one of
-    ``MEASUREMENT_TIMINGS``). The episode's filter and the belief MDP's generative model are
-    built from the same one."""
+    ``MEASUREMENT_TIMINGS``), and whether ``f`` and ``h`` see the sigma points with their
+    parameters truncated to the bounds (``truncate_sigma_points``). The episode's filter
+    and the belief MDP's generative model are built from the same one."""
 
     dt: float
     process_cov: np.ndarray
@@ -101,8 +104,9 @@ class FilterModel:
     param_upper: np.ndarray
     sigma_points: UKFSettings = UKFSettings()
     discretisation: str = "euler"
-    channels: tuple[int, ...] = tuple(range(N_OBS))
+    channels: tuple[int, ...] = tuple(range(9))
     measurement_timing: str = "after"
+    truncate_sigma_points: bool = True
 
 
 class FilterStep(NamedTuple):
@@ -295,13 +299,15 @@ def map_sigma_points(
     discretisation: int,
     channels: np.ndarray,
     out: np.ndarray,
+    truncate: bool = True,
 ) -> None:
     """``f`` (stepped by ``discretisation``; or, when ``observe``, the measured ``channels``
-    of ``h``) on every sigma point with its parameters truncated to their bounds: the model
-    is only defined there (a sigma point of the paper's prior variance 0.5 reaches negative
-    masses). Only a few sigma points move the angle, so the central point's trigonometry is
-    reused for the others. Callers pass ``observe`` and ``discretisation`` as constants:
-    numba compiles a specialisation for each, with the branches folded away."""
+    of ``h``) on every sigma point, with its parameters truncated to their bounds when
+    ``truncate``: the model is only defined there (a sigma point of the paper's prior
+    variance 0.5 reaches negative masses); the authors' code did not truncate them. Only a
+    few sigma points move the angle, so the central point's trigonometry is reused for the
+    others. Callers pass ``observe`` and ``discretisation`` as constants: numba compiles a
+    specialisation for each, with the branches folded away."""
     copy = np.empty(sig.shape[1])
     full = np.empty(N_OBS)
     th0 = sig[0, 2]
@@ -311,7 +317,7 @@ def map_sigma_points(
         inside = True
         for k in range(5):
             inside &= lower[k] <= point[6 + k] <= upper[k]
-        if not inside:
+        if truncate and not inside:
             copy[:] = point
             clip_parameters_into(copy, lower, upper)
             point = copy
@@ -323,6 +329,8 @@ def map_sigma_points(
                 out[i, j] = full[channels[j]]
         elif discretisation == ZOH:
             f_zoh_trig_into(point, u, dt, c, s, out[i])
+        elif discretisation == AUTHORS:
+            f_authors_trig_into(point, u, dt, c, s, out[i])
         else:
             f_trig_into(point, u, dt, c, s, out[i])
 
@@ -331,7 +339,7 @@ def map_sigma_points(
 def predict_sigma_points(
     mean: np.ndarray, cov: np.ndarray, u: np.ndarray, dt: float, q: np.ndarray,
     wm: np.ndarray, wc: np.ndarray, gamma: float, lower: np.ndarray, upper: np.ndarray,
-    discretisation: int,
+    discretisation: int, truncate: bool = True,
 ) -> tuple[np.ndarray, np.ndarray, int, np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
     """The UKF's prediction: sigma points of the prior propagated through ``f`` (the
     discretisation as a constant, so the Euler path compiles as it would without the
@@ -349,9 +357,11 @@ def predict_sigma_points(
     sigma_points_into(mean, chol, gamma, sig)
     unused = np.empty(0, dtype=np.int64)  # the channels, which f does not need
     if discretisation == ZOH:
-        map_sigma_points(sig, u, dt, lower, upper, False, ZOH, unused, sig_f)
+        map_sigma_points(sig, u, dt, lower, upper, False, ZOH, unused, sig_f, truncate)
+    elif discretisation == AUTHORS:
+        map_sigma_points(sig, u, dt, lower, upper, False, AUTHORS, unused, sig_f, truncate)
     else:
-        map_sigma_points(sig, u, dt, lower, upper, False, EULER, unused, sig_f)
+        map_sigma_points(sig, u, dt, lower, upper, False, EULER, unused, sig_f, truncate)
     x_pred = weighted_mean(sig_f, wm)
     dev = np.empty((n, ns))
     wdev = np.empty((n, ns))
@@ -381,17 +391,19 @@ def ukf_step(
     discretisation: int,
     channels: np.ndarray,
     timing: int,
+    truncate: bool = True,
 ) -> tuple[np.ndarray, np.ndarray, int, float]:
-    """One UKF predict + update, the model stepped by ``discretisation`` (``EULER`` or
-    ``ZOH``), ``z`` the measured ``channels`` of ``h`` (indices into its 9) taken as
-    ``timing`` says (``AFTER`` or ``BEFORE`` the step): the new mean, covariance, the number
-    of repairs and the normalised innovation squared. The inputs are not modified (a non-PD
-    ``cov`` is repaired on a copy)."""
+    """One UKF predict + update, the model stepped by ``discretisation`` (``EULER``,
+    ``ZOH`` or ``AUTHORS``), ``z`` the measured ``channels`` of ``h`` (indices into its 12)
+    taken as ``timing`` says (``AFTER`` or ``BEFORE`` the step), the sigma points' parameters
+    truncated to their bounds for ``f`` and ``h`` when ``truncate``: the new mean,
+    covariance, the number of repairs and the normalised innovation squared. The inputs are
+    not modified (a non-PD ``cov`` is repaired on a copy)."""
     n = mean.shape[0]
     nz = z.shape[0]
     ns = 2 * n + 1
     x_pred, p_pred, repairs, sig, dev_x, wdev_x = predict_sigma_points(
-        mean, cov, u, dt, q, wm, wc, gamma, lower, upper, discretisation
+        mean, cov, u, dt, q, wm, wc, gamma, lower, upper, discretisation, truncate
     )
     chol = np.empty((n, n))
     sig_h = np.empty((ns, nz))
@@ -402,7 +414,7 @@ def ukf_step(
     if timing == AFTER:
         repairs += factor_or_repair(p_pred, chol)
         sigma_points_into(x_pred, chol, gamma, sig)
-    map_sigma_points(sig, u, dt, lower, upper, True, EULER, channels, sig_h)  # h: no step
+    map_sigma_points(sig, u, dt, lower, upper, True, EULER, channels, sig_h, truncate)  # h
     z_pred = weighted_mean(sig_h, wm)
     dev_z = np.empty((nz, ns))
     wdev_z = np.empty((nz, ns))
@@ -502,9 +514,10 @@ def divergence_statistic(error: np.ndarray, cov: np.ndarray) -> float:
 
 class CompiledFilter:
     """What every compiled estimator of the hyperstate takes from its ``FilterModel``, as
-    its kernels take it: the step, the noise covariances, the bounds, the measured channels
-    and the flags of the discretisation and the measurement's timing. Its belief is all of
-    its state, so ``start`` has nothing to do (a particle filter's does)."""
+    its kernels take it: the step, the noise covariances, the bounds, the measured channels,
+    the flags of the discretisation and the measurement's timing, and whether sigma points
+    are truncated. Its belief is all of its state, so ``start`` has nothing to do (a
+    particle filter's does)."""
 
     def __init__(self, model: FilterModel) -> None:
         self.model = model
@@ -517,6 +530,7 @@ class CompiledFilter:
         self.lower = np.array(model.param_lower, dtype=float)
         self.upper = np.array(model.param_upper, dtype=float)
         self.channels = np.array(model.channels, dtype=np.int64)
+        self.truncate = bool(model.truncate_sigma_points)
         if self.r.shape != (self.channels.size, self.channels.size):
             raise ValueError(
                 f"meas_cov has shape {self.r.shape}, expected {(self.channels.size,) * 2} "
@@ -541,6 +555,8 @@ class UKF(CompiledFilter):
             raise ValueError(
                 "the filterpy UKF measures after the step only (measurement_timing 'after')"
             )
+        if backend == "filterpy" and not self.truncate:
+            raise ValueError("the filterpy UKF truncates its sigma points' parameters always")
         self.wm, self.wc, self.gamma = self.settings.weights(N_HYPER)
         self._filterpy = _make_filterpy_filter(self) if backend == "filterpy" else None
 
@@ -550,7 +566,7 @@ class UKF(CompiledFilter):
             mean, cov, repairs, nis = ukf_step(
                 belief.mean, belief.cov, u, z, self.dt, self.q, self.r, self.wm, self.wc,
                 self.gamma, self.lower, self.upper, self.discretisation_flag, self.channels,
-                self.timing,
+                self.timing, self.truncate,
             )  # fmt: skip
             return FilterStep(GaussianBelief(mean, cov), repairs, nis)
         return self._filterpy_step(

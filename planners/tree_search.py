@@ -56,6 +56,11 @@ PAPER_ALPHA = 1.0 / 30.0
 PAPER_K_ACTION = widening_constant(22, PAPER_ITERATIONS, PAPER_ALPHA)
 PAPER_K_STATE = widening_constant(5, PAPER_ITERATIONS, PAPER_ALPHA)
 EXPLORATION_SCALES = ("absolute", "q-range")
+# What an expansion returns up the path: MCTS.jl's ``r + discount * estimate_value`` with the
+# expanded node updated (today's DPW), or that of MCTS.jl v0.2.0, which the authors' code
+# ran: ``r + estimate_value`` undiscounted, the expanded node not updated, and 0 (not the
+# leaf value) where the depth runs out (``src/dpw.jl`` of that tag; fixed in d77f22e).
+EXPANSION_VALUES = ("mcts.jl", "mcts.jl-0.2")
 ROOT_CHOICES = ("q", "visits")
 CHUNK = 64  # iterations per compiled call; the time budget is checked between calls
 
@@ -75,7 +80,7 @@ class SearchSettings:
     that the search means the same at any reward scale). ``root_choice`` is the action the
     search returns: the root's of highest Q (``"q"``, MCTS.jl) or the most visited one
     (``"visits"``, ties to the higher Q: less swayed by a rarely tried action's lucky
-    value)."""
+    value). ``expansion_value`` is what an expansion returns (``EXPANSION_VALUES``)."""
 
     iterations: int = PAPER_ITERATIONS
     depth: int = 12
@@ -89,8 +94,14 @@ class SearchSettings:
     belief_levels: int | None = None
     exploration_scale: str = "absolute"
     root_choice: str = "q"
+    expansion_value: str = "mcts.jl"
 
     def __post_init__(self) -> None:
+        if self.expansion_value not in EXPANSION_VALUES:
+            raise ValueError(
+                f"expansion_value: must be one of {list(EXPANSION_VALUES)}, "
+                f"got {self.expansion_value!r}"
+            )
         if self.root_choice not in ROOT_CHOICES:
             raise ValueError(
                 f"root_choice: must be one of {list(ROOT_CHOICES)}, got {self.root_choice!r}"
@@ -295,8 +306,10 @@ def _iterate(
     belief_levels, iterations, rng, path_b, path_a, path_r,
 ):  # fmt: skip
     """Run ``iterations`` DPW iterations on ``tree`` (MCTS.jl's ``simulate``, with the
-    recursion unrolled into a descent that records its path and a backup along it)."""
-    depth_limit, c, relative, k_a, alpha_a, k_s, alpha_s, gamma = settings
+    recursion unrolled into a descent that records its path and a backup along it; with
+    ``legacy``, v0.2.0's: an expansion returns its reward plus the leaf value undiscounted
+    and leaves its own node as it was, and the depth running out is worth 0)."""
+    depth_limit, c, relative, k_a, alpha_a, k_s, alpha_s, gamma, legacy = settings
     for _ in range(iterations):
         node, remaining, length, leaf = 0, depth_limit, 0, 0.0
         while True:
@@ -305,7 +318,7 @@ def _iterate(
                 leaf = 0.0
                 break
             if remaining == 0:
-                leaf = estimate_value(value_params, model, mean, cov, 0, rng)
+                leaf = 0.0 if legacy else estimate_value(value_params, model, mean, cov, 0, rng)
                 break
             if tree.b_kids[node] <= k_a * tree.b_n[node] ** alpha_a:
                 _add_action(tree, node, next_action(action_params, model, mean, cov, rng))
@@ -323,9 +336,12 @@ def _iterate(
                     m2, r = model.propagate(model.data, mean, cov, u)
                     c2 = cov
                 child = _add_belief(tree, m2, c2, a, depth + 1, r)
-                path_r[length] = r
-                length += 1
                 leaf = estimate_value(value_params, model, m2, c2, remaining - 1, rng)
+                if legacy:
+                    leaf += r
+                else:
+                    path_r[length] = r
+                    length += 1
                 break
             child = tree.a_head[a] if kids == 1 else _nth_child(tree, a, int(rng.random() * kids))
             path_r[length] = tree.b_reward[child]
@@ -390,8 +406,8 @@ class TreeSearch:
                          self.model.u_low.size)  # fmt: skip
         _add_belief(tree, mean, cov, -1, 0, 0.0)
         compiled = (s.depth, s.exploration, s.exploration_scale == "q-range", s.k_action,
-                    s.alpha_action, s.k_state,
-                    s.alpha_state, s.discount)  # fmt: skip
+                    s.alpha_action, s.k_state, s.alpha_state, s.discount,
+                    s.expansion_value == "mcts.jl-0.2")  # fmt: skip
         path_b = np.empty(s.depth, np.int64)
         path_a = np.empty(s.depth, np.int64)
         path_r = np.empty(s.depth)

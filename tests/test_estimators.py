@@ -46,10 +46,10 @@ def kalman_step(belief, u, z, model):
     a = f_jacobian(belief.mean, u, DT)
 
     def update(mean, cov):
-        h = h_jacobian(mean, u)
+        h = h_jacobian(mean, u)[:9]
         s = h @ cov @ h.T + r
         k = cov @ h.T @ np.linalg.inv(s)
-        return mean + k @ (z - h_reference(mean, u)), cov - k @ s @ k.T
+        return mean + k @ (z - h_reference(mean, u)[:9]), cov - k @ s @ k.T
 
     def predict(mean, cov):
         return f_reference(mean, u, DT), a @ cov @ a.T + q
@@ -72,7 +72,7 @@ def linear_run(model, prior, steps, seed):
         nxt = f_reference(xi, u, DT) + q_std * rng.standard_normal(11)
         seen = xi if model.measurement_timing == "before" else nxt
         observations.append(
-            h_reference(seen, u) + np.sqrt(model.meas_cov[0, 0]) * rng.standard_normal(9)
+            h_reference(seen, u)[:9] + np.sqrt(model.meas_cov[0, 0]) * rng.standard_normal(9)
         )
         inputs.append(u)
         xi = nxt
@@ -125,7 +125,7 @@ def test_the_undamped_iterated_ukf_with_one_iteration_is_the_ukf():
         mean = np.concatenate([rng.normal(0, 1, 6), rng.uniform(0.6, 2.0, 5)])
         belief = GaussianBelief(mean, np.diag(rng.uniform(1e-3, 0.05, 11)))
         u = rng.uniform(-5, 5, 3)
-        z = h_reference(f_reference(mean + rng.normal(0, 0.05, 11), u, DT), u)
+        z = h_reference(f_reference(mean + rng.normal(0, 0.05, 11), u, DT), u)[:9]
         a, b = ukf.step(belief, u, z), iukf.step(belief, u, z)
         np.testing.assert_allclose(b.belief.mean, a.belief.mean, rtol=1e-10, atol=1e-12)
         np.testing.assert_allclose(b.belief.cov, a.belief.cov, rtol=1e-8, atol=1e-14)
@@ -143,9 +143,9 @@ def test_iterated_ukf_fits_a_precise_nonlinear_measurement_better_than_the_ukf()
         truth = np.concatenate([rng.normal(0, 1, 6), rng.uniform(0.6, 2.0, 5)])
         belief = GaussianBelief(truth + rng.normal(0, 0.3, 11), np.eye(11) * 0.09)
         u = rng.uniform(-5, 5, 3)
-        z = h_reference(f_reference(truth, u, DT), u)
+        z = h_reference(f_reference(truth, u, DT), u)[:9]
         ukf_misfit, iukf_misfit = (
-            np.linalg.norm(z - h_reference(f.step(belief, u, z).belief.mean, u))
+            np.linalg.norm(z - h_reference(f.step(belief, u, z).belief.mean, u)[:9])
             for f in (ukf, iukf)
         )
         ratios.append(iukf_misfit / ukf_misfit)
@@ -179,8 +179,8 @@ def test_measured_before_the_step_the_truth_observes_the_state_the_input_acted_o
     for world in (after, before):
         world.reset(np.random.default_rng(0), initial)
     z_before, z_after = before.step(u), after.step(u)
-    np.testing.assert_allclose(z_before, h_reference(initial, u), rtol=1e-6, atol=1e-6)
-    np.testing.assert_allclose(z_after, h_reference(after.state(), u), rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(z_before, h_reference(initial, u)[:9], rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(z_after, h_reference(after.state(), u)[:9], rtol=1e-6, atol=1e-6)
     np.testing.assert_allclose(before.state(), after.state(), rtol=0, atol=1e-12)
 
 
@@ -194,8 +194,9 @@ def test_the_trees_simulated_observation_follows_the_timing():
         z = _simulated_observation(
             mean, np.eye(11) * 0.01, u, np.zeros(noise_size(9)), d.dt, d.noise_std,
             d.meas_std, d.lower, d.upper, d.discretisation, d.channels, d.timing,
+            d.authors_observation,
         )  # fmt: skip
-        np.testing.assert_allclose(z, h_compiled(seen, u), rtol=0, atol=1e-12)
+        np.testing.assert_allclose(z, h_compiled(seen, u)[:9], rtol=0, atol=1e-12)
 
 
 @pytest.mark.parametrize("estimator", ESTIMATORS)

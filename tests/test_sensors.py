@@ -28,7 +28,7 @@ def test_the_truth_measures_the_chosen_channels_of_h(sensors, truth):
     assert z_chosen.shape == (len(channels),)
     np.testing.assert_array_equal(z_chosen, z_full[channels])
     if truth == "linear":
-        np.testing.assert_allclose(z_full, h_reference(worlds[0].state(), u), rtol=1e-12)
+        np.testing.assert_allclose(z_full, h_reference(worlds[0].state(), u)[:9], rtol=1e-12)
 
 
 @pytest.mark.parametrize("sensors", ["no-accel", "pose"])

@@ -20,7 +20,7 @@ def test_noise_free_truth_is_the_model(discretisation, step, rtol):
     z = truth.step(u)
     expected = step(xi0, u, s.dt)
     np.testing.assert_allclose(truth.state(), expected, rtol=rtol)
-    np.testing.assert_allclose(z, h_reference(expected, u), rtol=1e-13)
+    np.testing.assert_allclose(z, h_reference(expected, u)[:9], rtol=1e-13)
 
 
 def test_parameters_drift_and_stay_above_the_lower_bound():

@@ -59,7 +59,7 @@ def test_sensors_are_the_models_measurement():
     for xi, u in random_starts(10, seed=2):
         truth.reset(np.random.default_rng(0), xi)
         z = truth.step(u)
-        np.testing.assert_allclose(z, h_reference(truth.state(), u), rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(z, h_reference(truth.state(), u)[:9], rtol=1e-9, atol=1e-9)
 
 
 def test_parameters_drift_exactly_as_in_the_linear_truth():

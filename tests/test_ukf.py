@@ -19,7 +19,7 @@ def random_problem(rng):
     cov += rng.uniform(1e-5, 1e-3) * np.eye(11)
     u = rng.uniform(-5, 5, 3)
     xi = rng.multivariate_normal(mean, cov)
-    z = h_reference(f_reference(xi, u, 0.1), u)
+    z = h_reference(f_reference(xi, u, 0.1), u)[:9]
     return GaussianBelief(mean, cov), u, z
 
 
@@ -70,7 +70,7 @@ def test_parameter_means_are_truncated_at_the_lower_bound():
     u = np.array([2.0, 1.0, 0.5])
     # The observation of a much lighter, smaller-offset box pulls the estimates below 0.5.
     truth = np.concatenate([np.zeros(6), [0.1, 0.1, 0.1, 0.1, 0.1]])
-    z = h_reference(f_reference(truth, u, 0.1), u)
+    z = h_reference(f_reference(truth, u, 0.1), u)[:9]
     out = ukf.step(GaussianBelief(mean, cov), u, z).belief
     assert np.all(out.mean[6:] >= 0.5)
     assert np.any(out.mean[6:] == 0.5)

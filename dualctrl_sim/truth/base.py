@@ -16,7 +16,7 @@ class Truth(Protocol):
 
     def step(self, u: np.ndarray) -> np.ndarray:
         """Apply ``u`` for one control period; the observation of the new state (the
-        scenario's measured channels of the model's 9, in ``model.OBS_NAMES`` order)."""
+        scenario's measured channels of the model's 12, in ``model.OBS_NAMES`` order)."""
         ...
 
     def state(self) -> np.ndarray:
