@@ -144,6 +144,23 @@ def test_reward_table_gives_the_per_step_means_beside_the_papers(report):
         assert line.split(" | ")[column] == f"{mean:.1f} ± {sem:.1f}"
 
 
+def test_the_level_table_compares_our_per_step_means_with_the_papers(report):
+    summary = {(r["condition"], r["planner"]): r for r in read_csv(report["summary"])}
+    paper = tomllib.loads(PAPER_VALUES.read_text())["figures"]["noise"]["planners"]["mpc"]
+    text = report["report"].read_text()
+    table = text[text.index("Our per-step means against the paper's") :]
+    header = next(x for x in table.splitlines() if x.startswith("| condition"))
+    cells = lambda line: [c.strip() for c in line.strip("|").split("|")]  # noqa: E731
+    column = cells(header).index("mpc")
+    for condition, noise in (("process_noise=0.005", 0.005), ("process_noise=0.03", 0.03)):
+        theirs = paper["mean"][paper["x"].index(noise)]
+        ours = float(summary[condition, "mpc"]["mean"]) / 5
+        level = (ours - theirs) / abs(theirs)
+        line = next(x for x in table.splitlines() if x.startswith(f"| `{condition}`"))
+        word = "within" if abs(level) <= 0.25 else "outside"
+        assert cells(line)[column] == f"{level:+.0%} ({word})"
+
+
 def test_the_printed_command_reproduces_an_episode(report, store_path, tmp_path):
     line = next(li for li in report["report"].read_text().splitlines() if "trial 0: `" in li)
     command = re.search(r"`dualctrl run ([^`]*)`", line).group(1).split()

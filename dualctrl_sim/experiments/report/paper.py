@@ -193,6 +193,11 @@ def sweep_section(sweep: Sweep, figure: dict[str, Any] | None) -> list[str]:
         + "\n\n"
         + _reward_table(sweep, figure)
     )
+    if figure:
+        parts.append(
+            "Our per-step means against the paper's, `(ours - paper) / |paper|` (negative: "
+            "ours lower), and whether they are within 25% of it:\n\n" + _level_table(sweep, figure)
+        )
     parts.append(
         "Medians of the same episodes (total rewards are heavy-tailed: a few runaway "
         "episodes can move a mean by more than the planners' differences):\n\n"
@@ -276,6 +281,29 @@ def _reward_table(sweep: Sweep, figure: dict[str, Any] | None) -> str:
             cells.append(_ranking({p: theirs[p][0] for p in shared}) or "-")
         rows.append(cells)
     return markdown_table(header, rows)
+
+
+LEVEL_TOLERANCE = 0.25  # a per-step mean within this share of the paper's is at its level
+
+
+def _level_table(sweep: Sweep, figure: dict[str, Any]) -> str:
+    """Per condition and planner the paper has, our per-step mean's relative difference from
+    the paper's value, and whether it is within ``LEVEL_TOLERANCE``."""
+    paper_planners = [p for p in sweep.planners if p in figure["planners"]]
+    rows = []
+    for ci, (condition, x) in enumerate(zip(sweep.conditions, sweep.x, strict=True)):
+        theirs = _paper_at(figure, sweep.axis, x)
+        cells = [f"`{condition}`"]
+        for p in paper_planners:
+            mean = per_step_stats(sweep, ci, sweep.planners.index(p))[0]
+            if p not in theirs or not np.isfinite(mean):
+                cells.append("-")
+                continue
+            level = (mean - theirs[p][0]) / abs(theirs[p][0])
+            word = "within" if abs(level) <= LEVEL_TOLERANCE else "outside"
+            cells.append(f"{level:+.0%} ({word})")
+        rows.append(cells)
+    return markdown_table(["condition", *paper_planners], rows)
 
 
 def _median_table(sweep: Sweep) -> str:
