@@ -258,3 +258,33 @@ def test_the_preset_sets_every_knob_and_runs():
 def test_bad_preset_settings_are_refused_in_one_line(settings, message):
     with pytest.raises(ConfigError, match=message):
         build_scenario(settings)
+
+
+def _episode(planner: str, **changes) -> dict[str, np.ndarray]:
+    scenario = build_scenario({"steps": 8, "seed": 4, "tree_iterations": 40, **changes})
+    arrays = run_episode(scenario, build_policy(planner, scenario), episode=2).arrays()
+    return {k: v for k, v in arrays.items() if k != "decision_time_s" and v.dtype.kind == "f"}
+
+
+def _same(a: dict[str, np.ndarray], b: dict[str, np.ndarray], keys=None) -> bool:
+    return all(np.array_equal(a[k], b[k], equal_nan=True) for k in keys or a)
+
+
+def test_each_knob_changes_only_what_it_says():
+    mpc = _episode("mpc")
+    # The tree's knobs leave an MPC episode as it was, to the bit.
+    for knob, value in (("tree_simulated_observation", "authors"),
+                        ("tree_expansion_value", "mcts.jl-0.2")):  # fmt: skip
+        assert _same(_episode("mpc", **{knob: value}), mpc)
+    # The oracle plans on the truth: the filter's sigma points change its belief only.
+    oracle = _episode("mpc-oracle")
+    raw = _episode("mpc-oracle", ukf_truncate_sigma_points=False)
+    assert _same(raw, oracle, ("true_hyperstate", "action", "reward", "observation"))
+    assert not _same(raw, oracle, ("belief_mean",))
+    # MPC's coupling changes its inputs, not the world's response to a given input.
+    uncoupled = _episode("mpc", mpc_torque_coupling=False)
+    assert not _same(uncoupled, mpc, ("action",))
+    # A tree knob changes a tree planner's decisions.
+    mcts = _episode("mcts")
+    assert not _same(_episode("mcts", tree_expansion_value="mcts.jl-0.2"), mcts, ("action",))
+    assert not _same(_episode("mcts", tree_simulated_observation="authors"), mcts, ("action",))
