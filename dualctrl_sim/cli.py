@@ -22,6 +22,7 @@ from typing import Any, NoReturn
 
 from tqdm import tqdm
 
+from dualctrl_sim import interrupts
 from dualctrl_sim.domains import Choice
 from dualctrl_sim.episode_log import PlannerFault
 from dualctrl_sim.experiments import commands as experiment_commands
@@ -489,6 +490,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if args.command != "report":  # the report reads a store only
         _load_mujoco()
+    interrupts.install()
     try:
         commands = {
             "run": _run,

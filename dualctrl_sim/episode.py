@@ -15,6 +15,7 @@ import numpy as np
 
 from dualctrl_sim.episode_log import EpisodeLog, decide, interrupted
 from dualctrl_sim.estimators import make_estimator
+from dualctrl_sim.interrupts import raise_if_received
 from dualctrl_sim.policies import PolicySetup
 from dualctrl_sim.results import EpisodeResult
 from dualctrl_sim.scenario import Scenario
@@ -76,6 +77,7 @@ def _run_episode(
     log = EpisodeLog(scenario, policy.name, episode)
     log.start(world.state(), belief)
     for t in range(scenario.steps):
+        raise_if_received()  # a Ctrl-C swallowed while a kernel compiled
         _request_tree(policy.planner, t in tree_steps)
         seen = policy.seen(belief, world.state())
         decision = decide(policy.planner, policy.name, seen, rngs["planner"], t, scenario.u_bound)

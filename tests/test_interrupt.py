@@ -104,6 +104,12 @@ def test_ctrl_c_stops_a_run_on_osqp(tmp_path):
     # so), try again, later into the run.
     config = tmp_path / "osqp.toml"
     config.write_text('mpc_solver = "osqp"\nsteps = 100000\n')
+    # A short run first fills the compile cache, so that the tries land in the episode, not
+    # in the compiler (on a fresh clone beside other tests, compiling outlasts every delay).
+    warm = start("run", "--config", config, "--planner", "mpc", "--steps", 2,
+                 "--out", tmp_path / "warm", "--quiet")  # fmt: skip
+    finish(warm, timeout=300)
+    assert warm.returncode == 0
     for delay in (2.0, 4.0, 8.0, 16.0):
         out = tmp_path / "out"
         run = start("run", "--config", config, "--planner", "mpc", "--out", out, "--quiet")
