@@ -356,22 +356,31 @@ def predict_sigma_points(
         repairs += factor_or_repair(cov.copy(), chol)
     sigma_points_into(mean, chol, gamma, sig)
     unused = np.empty(0, dtype=np.int64)  # the channels, which f does not need
-    if discretisation == ZOH:
-        map_sigma_points(sig, u, dt, lower, upper, False, ZOH, unused, sig_f, truncate)
-    elif discretisation == AUTHORS:
-        map_sigma_points(sig, u, dt, lower, upper, False, AUTHORS, unused, sig_f, truncate)
-    else:
+    if discretisation == EULER:
         map_sigma_points(sig, u, dt, lower, upper, False, EULER, unused, sig_f, truncate)
-    x_pred = weighted_mean(sig_f, wm)
-    dev = np.empty((n, ns))
-    wdev = np.empty((n, ns))
-    deviations_into(sig_f, x_pred, wc, dev, wdev)
-    p_pred = np.empty((n, n))
-    weighted_outer_into(wdev, dev, p_pred, True)
-    for a in range(n):
-        for b in range(n):
-            p_pred[a, b] += q[a, b]
+    else:  # the other steps share one call: the Euler path stays as it compiles alone
+        map_sigma_points(sig, u, dt, lower, upper, False, discretisation, unused, sig_f, truncate)
+    x_pred, dev, wdev, p_pred = spread(sig_f, wm, wc, q)
     return x_pred, p_pred, repairs, sig, dev, wdev
+
+
+@njit(cache=True, error_model="numpy")
+def spread(
+    points: np.ndarray, wm: np.ndarray, wc: np.ndarray, noise: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The weighted mean of mapped sigma ``points``, their deviations from it (plain and
+    weighted, component-major) and their weighted covariance plus the additive ``noise``."""
+    dim, ns = points.shape[1], points.shape[0]
+    mean = weighted_mean(points, wm)
+    dev = np.empty((dim, ns))
+    wdev = np.empty((dim, ns))
+    deviations_into(points, mean, wc, dev, wdev)
+    cov = np.empty((dim, dim))
+    weighted_outer_into(wdev, dev, cov, True)
+    for a in range(dim):
+        for b in range(dim):
+            cov[a, b] += noise[a, b]
+    return mean, dev, wdev, cov
 
 
 @njit(cache=True, error_model="numpy")
@@ -415,17 +424,9 @@ def ukf_step(
         repairs += factor_or_repair(p_pred, chol)
         sigma_points_into(x_pred, chol, gamma, sig)
     map_sigma_points(sig, u, dt, lower, upper, True, EULER, channels, sig_h, truncate)  # h
-    z_pred = weighted_mean(sig_h, wm)
-    dev_z = np.empty((nz, ns))
-    wdev_z = np.empty((nz, ns))
-    deviations_into(sig_h, z_pred, wc, dev_z, wdev_z)
+    z_pred, dev_z, _, s_mat = spread(sig_h, wm, wc, r)
     if timing == AFTER:
         deviations_into(sig, x_pred, wc, dev_x, wdev_x)
-    s_mat = np.empty((nz, nz))
-    weighted_outer_into(wdev_z, dev_z, s_mat, True)
-    for a in range(nz):
-        for b in range(nz):
-            s_mat[a, b] += r[a, b]
     p_xz = np.empty((n, nz))
     weighted_outer_into(wdev_x, dev_z, p_xz, False)
     innov = np.empty(nz)
