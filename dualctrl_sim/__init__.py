@@ -8,4 +8,4 @@ has no plugin entry points, and imports the module named before the colon instea
 
 import gymnasium
 
-gymnasium.register(id="dualctrl/BoxPush-v0", entry_point="dualctrl_sim.env:BoxPushEnv")
+gymnasium.register(id="dualctrl/BoxPush-v0", entry_point="dualctrl_sim.env:make_env")

@@ -49,7 +49,14 @@ from dualctrl_sim.observation import (
     view_names,
     view_space,
 )
-from dualctrl_sim.scenario import FIELDS, ConfigError, Scenario, build_scenario, load_toml
+from dualctrl_sim.scenario import (
+    FIELDS,
+    ConfigError,
+    Scenario,
+    build_scenario,
+    check_settings,
+    load_toml,
+)
 from dualctrl_sim.truth import make_truth
 from dualctrl_sim.truth.knobs import KNOBS
 from dualctrl_sim.truth.mujoco import UnstableSimulation
@@ -64,6 +71,8 @@ def env_scenario(config: str | Path | None, settings: dict[str, Any]) -> Scenari
     fields, ``reward_preset``, or mismatch knobs by their names (``truth/knobs.py``). Every
     error is one ConfigError line."""
     values = load_toml(config) if config is not None else {}
+    # The keyword arguments override the file; its values must be valid all the same.
+    check_settings(values, f"{ENV_ID}: config {config}")
     knobs = {name: value for name, value in settings.items() if name in KNOBS}
     unknown = sorted(set(settings) - set(FIELDS) - set(KNOBS) - {"reward_preset"})
     if unknown:
@@ -81,6 +90,25 @@ def env_scenario(config: str | Path | None, settings: dict[str, Any]) -> Scenari
         if KNOBS[name].field.startswith("mujoco_") and scenario.truth != "mujoco":
             raise ConfigError(f"{ENV_ID}: knob {name} acts on the MuJoCo world only; set truth")
     return scenario
+
+
+def check_render_mode(render_mode: Any) -> None:
+    """ConfigError unless ``render_mode`` is None or ``rgb_array``, the one mode offered (no
+    window: the benchmark renders off-screen)."""
+    if render_mode not in (None, *BoxPushEnv.metadata["render_modes"]):
+        raise ConfigError(
+            f"{ENV_ID}: render_mode {render_mode!r} is not offered; use 'rgb_array' (frames as "
+            "arrays, off-screen) or None"
+        )
+
+
+def make_env(**kwargs: Any) -> BoxPushEnv:
+    """The registered entry point: a ``BoxPushEnv``, after checking its ``render_mode``.
+    Given the class itself, ``gymnasium.make`` would answer ``render_mode="human"`` by
+    wrapping the env in its pygame window, which this benchmark does not ship; a plain
+    function has no metadata to read, so the mode reaches the check."""
+    check_render_mode(kwargs.get("render_mode"))
+    return BoxPushEnv(**kwargs)
 
 
 class BoxPushEnv(gymnasium.Env[np.ndarray, np.ndarray]):
@@ -104,8 +132,7 @@ class BoxPushEnv(gymnasium.Env[np.ndarray, np.ndarray]):
     ) -> None:
         from dualctrl_sim.render import RenderOptions
 
-        if render_mode not in (None, *self.metadata["render_modes"]):
-            raise ConfigError(f"{ENV_ID}: render_mode must be None or 'rgb_array'")
+        check_render_mode(render_mode)
         self.scenario = scenario = env_scenario(config, settings)
         self.render_mode = render_mode
         self.metadata = {**self.metadata, "render_fps": 1.0 / scenario.dt}

@@ -120,15 +120,3 @@ class RunOutputs:
             target.parent.mkdir(parents=True, exist_ok=True)
             os.replace(path, target)
         shutil.rmtree(staging)
-
-
-def unwritable_ancestor(folder: Path) -> Path | None:
-    """The nearest existing folder at or above ``folder`` if it is not a folder this process
-    can create entries in (so ``folder`` cannot be made or written), else None: the check a
-    command makes before any work."""
-    existing = Path(folder).absolute()
-    while not existing.exists():
-        existing = existing.parent
-    if existing.is_dir() and os.access(existing, os.W_OK | os.X_OK):
-        return None
-    return existing

@@ -85,6 +85,14 @@ class EpisodeResult:
     ukf_repairs: np.ndarray
     planner_fallbacks: int
     planner_info: tuple[dict[str, Any], ...] = ()  # each decision's info (not serialised)
+    # Empty for an episode that ran all its steps; else why it stopped ("runaway at step k:
+    # ..."): the arrays then end before step k, whose truth or belief was no longer finite.
+    runaway: str = ""
+
+    @property
+    def status(self) -> str:
+        """``ok``, or the runaway's reason (``runaway at step k: ...``)."""
+        return self.runaway or "ok"
 
     @property
     def out_of_bound_fraction(self) -> float:
@@ -108,16 +116,22 @@ class EpisodeResult:
         return np.abs(self.true_hyperstate[:, N_STATE:] - self.belief_mean[:, N_STATE:])
 
     def summary(self) -> dict[str, Any]:
-        """The headline numbers (JSON-serialisable)."""
+        """The headline numbers (JSON-serialisable). A runaway episode has no total reward
+        (``null``): the sum of the steps before it is no score to compare."""
         final = self.true_hyperstate[-1]
         err = self.param_abs_error
+        decision_ms = (
+            self.decision_time_s * 1e3 if self.decision_time_s.size else np.full(1, np.nan)
+        )
         return {
             "planner": self.planner,
             "truth": self.scenario.truth,
             "seed": self.scenario.seed,
             "episode": self.episode,
             "steps": self.scenario.steps,
-            "total_reward": float(self.reward.sum()),
+            "status": self.status,
+            "steps_run": len(self.reward),
+            "total_reward": None if self.runaway else float(self.reward.sum()),
             "rewards": self.reward.tolist(),
             "final_position_error": float(np.hypot(final[PX], final[PY])),
             "final_speed": float(np.hypot(final[VX], final[VY])),
@@ -131,8 +145,8 @@ class EpisodeResult:
             "ukf_param_divergence_stat_max": float(self.param_divergence_stat.max()),
             "ukf_repairs": int(self.ukf_repairs.sum()),
             "planner_fallbacks": int(self.planner_fallbacks),
-            "decision_time_ms_median": float(np.median(self.decision_time_s) * 1e3),
-            "decision_time_ms_max": float(self.decision_time_s.max() * 1e3),
+            "decision_time_ms_median": float(np.median(decision_ms)),
+            "decision_time_ms_max": float(decision_ms.max()),
             "scenario": self.scenario.to_dict(),
             "versions": package_versions(),
         }
@@ -184,7 +198,8 @@ def strict_json(value: Any) -> Any:
 
 def write_atomic(path: Path, write) -> None:
     """Write a file through ``write(binary_file)`` to a temp file, then rename it into place,
-    so a reader never sees a half-written file."""
+    so a reader never sees a half-written file; the folder is made if it is missing."""
+    path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
         with os.fdopen(fd, "wb") as fh:

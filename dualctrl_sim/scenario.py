@@ -50,7 +50,7 @@ from planners.tree_search import (
     SearchSettings,
 )
 
-__all__ = ["ConfigError", "Scenario", "build_scenario", "load_toml", "read_toml"]
+__all__ = ["ConfigError", "Scenario", "build_scenario", "check_settings", "load_toml", "read_toml"]
 
 TRUTHS = ("linear", "mujoco")
 TREE_OBSERVATIONS = ("noisy", "authors")
@@ -78,9 +78,21 @@ OPTION_GROUPS = {
     "rollout": "the rollout planner (rollout)",
 }
 
+# Physical upper limits, where a larger value cannot mean anything for a box pushed about on
+# a floor a few metres wide, and would only make the numerics run away: a variance per step
+# (the noises, the priors' spreads) of 100 is a standard deviation of 10 m (or kg, rad/s)
+# every 0.1 s; a multiplier of the process noise of 100 makes a 1e-2 noise 1 per step; an
+# initial state 100 m (m/s, rad) from the goal, or a prior mean of 100 kg, is off the floor.
+MAX_VARIANCE = 100.0
+MAX_NOISE_FACTOR = 100.0
+MAX_INITIAL = 100.0
+
 _POSITIVE = Real(0.0, low_open=True)
 _NON_NEGATIVE = Real(0.0)
 _UNIT = Real(0.0, 1.0)
+_VARIANCE = Real(0.0, MAX_VARIANCE)
+_POSITIVE_VARIANCE = Real(0.0, MAX_VARIANCE, low_open=True)
+_NOISE_FACTOR = Real(0.0, MAX_NOISE_FACTOR)
 
 
 def setting(
@@ -120,13 +132,13 @@ class Scenario:
         option="truth", group="world",
     )  # fmt: skip
     process_noise: float = setting(
-        0.01, _NON_NEGATIVE,
+        0.01, _VARIANCE,
         "process noise variance per step on every hyperstate component (the paper's noise "
         "axis)",
         option="process_noise", group="episode",
     )  # fmt: skip
     param_drift_factor: float = setting(
-        1.0, _NON_NEGATIVE, "the parameters drift by process_noise times this (paper: 1)"
+        1.0, _NOISE_FACTOR, "the parameters drift by process_noise times this (paper: 1)"
     )
     param_lower_bound: float = setting(
         0.0625, _POSITIVE,
@@ -136,26 +148,28 @@ class Scenario:
     friction_max: float = setting(3.0, _POSITIVE, "friction is truncated from above at this value")
     param_prior_mean: float = setting(
         1.0,
-        _POSITIVE,
+        Real(0.0, MAX_INITIAL, low_open=True),
         "the mean of the parameters' prior N(mean, var), truncated (the filter's prior too)",
     )
-    param_prior_var: float = setting(0.5, _POSITIVE, "the variance of the parameters' prior")
+    param_prior_var: float = setting(
+        0.5, _POSITIVE_VARIANCE, "the variance of the parameters' prior"
+    )
     initial_draw: str = setting(
         "truth", Choice(INITIAL_DRAWS),
         "which side of the initial parameter error is drawn from the prior: the true "
         "parameters (the paper) or the filter's estimate (the authors' code)",
     )  # fmt: skip
     init_state_mean: tuple[float, ...] = setting(
-        (1.0, 1.0, 1.0, 1.0, 1.0, 1.0), Vector(N_STATE, Real()),
+        (1.0, 1.0, 1.0, 1.0, 1.0, 1.0), Vector(N_STATE, Real(-MAX_INITIAL, MAX_INITIAL)),
         "the mean of the initial physical state [px, py, ptheta, vx, vy, omega]",
     )  # fmt: skip
     init_state_std: tuple[float, ...] = setting(
-        (0.0, 0.0, 0.0, 0.0, 0.0, 0.0), Vector(N_STATE, _NON_NEGATIVE),
+        (0.0, 0.0, 0.0, 0.0, 0.0, 0.0), Vector(N_STATE, Real(0.0, MAX_INITIAL)),
         "the standard deviation of each initial physical state component",
     )  # fmt: skip
     belief_state_var: float = setting(
         0.5,
-        _NON_NEGATIVE,
+        _VARIANCE,
         "the filter's initial state estimate is off by N(0, this) per component",
     )
     sensors: str = setting(
@@ -172,11 +186,11 @@ class Scenario:
         option="measurement", group="world",
     )  # fmt: skip
     meas_noise: float = setting(
-        0.0, _NON_NEGATIVE, "the truth's measurement noise variance (paper: none)"
+        0.0, _VARIANCE, "the truth's measurement noise variance (paper: none)"
     )
     truth_drift_multiplier: float = setting(
         1.0,
-        _NON_NEGATIVE,
+        _NOISE_FACTOR,
         "the truth's parameters drift this many times faster than the filter assumes",
     )
     state_bound: float = setting(
@@ -194,7 +208,9 @@ class Scenario:
     goal_hold_steps: int = setting(
         10, Integer(1, MAX_STEPS), "success: how many final steps the goal region is held"
     )
-    filter_meas_noise: float = setting(1e-6, _POSITIVE, "the filter's measurement noise variance R")
+    filter_meas_noise: float = setting(
+        1e-6, _POSITIVE_VARIANCE, "the filter's measurement noise variance R"
+    )
     measurement_timing: str = setting(
         "after", Choice(MEASUREMENT_TIMINGS),
         "when the robot measures, for the truth, the filter and the tree alike: the state after "
@@ -275,7 +291,7 @@ class Scenario:
         option="mpc_solver", group="episode",
     )  # fmt: skip
     cautious_noise_factor: float = setting(
-        2.0, _POSITIVE,
+        2.0, Real(0.0, MAX_NOISE_FACTOR, low_open=True),
         "mpc-cautious: the filter's process noise times this",
         option="cautious_factor", group="episode",
     )  # fmt: skip
@@ -599,8 +615,9 @@ class Scenario:
         }
 
     def replace(self, **changes: Any) -> Scenario:
-        """A copy with some fields changed (validated like any user input)."""
-        return build_scenario(self.to_dict() | changes)
+        """A copy with some fields changed (validated like any user input, but for the rules
+        on what a user sets explicitly: a copy carries every field)."""
+        return _construct(self.to_dict() | changes)
 
 
 # ---------------------------------------------------------------------------------------
@@ -626,8 +643,22 @@ def build_scenario(values: dict[str, Any]) -> Scenario:
     """A Scenario from a flat dict of settings (TOML keys or CLI options).
 
     ``reward_preset = "code" | "paper"`` expands to the three reward weights; giving both a
-    preset and explicit weights is an error, as is any unknown key.
+    preset and explicit weights is an error, as is any unknown key. A ``goal_hold_steps``
+    given explicitly must not exceed ``steps`` (its default holds the goal over the last
+    min(10, steps) steps, so that a short episode keeps a meaning of success).
     """
+    scenario = _construct(values)
+    hold = values.get("goal_hold_steps")
+    if hold is not None and scenario.goal_hold_steps > scenario.steps:
+        raise ConfigError(
+            f"goal_hold_steps: must be at most steps ({scenario.steps}): success asks the goal "
+            f"to be held over that many final steps, got {scenario.goal_hold_steps}"
+        )
+    return scenario
+
+
+def _construct(values: dict[str, Any]) -> Scenario:
+    """``build_scenario``'s Scenario from a flat dict, every field checked."""
     values = dict(values)
     preset = values.pop("reward_preset", None)
     if preset is not None:
@@ -646,6 +677,29 @@ def build_scenario(values: dict[str, Any]) -> Scenario:
             f"unknown setting {unknown[0]!r} (known: {', '.join(sorted(FIELDS))}, reward_preset)"
         )
     return Scenario(**{k: field_domain(k).convert(k, v) for k, v in values.items()})
+
+
+def check_settings(values: dict[str, Any], source: str) -> None:
+    """ConfigError, naming ``source`` (e.g. ``--config FILE``, ``--set``), unless every
+    setting of ``values`` is known and in its field's domain on its own. A command checks
+    each source of settings this way before merging them, so a bad value is an error even
+    where a later source overrides it. (The rules that tie fields together are checked on
+    the merged settings only: a source may set one field of a pair and another source the
+    other.)"""
+    try:
+        for name, value in values.items():
+            if name == "reward_preset":
+                if not isinstance(value, str) or value not in REWARD_PRESETS:
+                    raise ConfigError(
+                        f"reward_preset: expected one of {sorted(REWARD_PRESETS)}, got {value!r}"
+                    )
+                continue
+            if name not in FIELDS:
+                raise ConfigError(f"unknown setting {name!r} (docs/fields.md lists them)")
+            domain = field_domain(name)
+            domain.check(name, domain.convert(name, value))
+    except ConfigError as exc:
+        raise ConfigError(f"{source}: {exc}") from None
 
 
 def read_toml(path: str | Path, what: str = "config file") -> dict[str, Any]:

@@ -58,7 +58,7 @@ def test_config_file_and_user_planner(tmp_path):
         (None, ["--tree-steps", "every:0"], "--tree-steps: stride must be at least 1"),
         (None, ["--rrd", "episode.mp4"], "--rrd: expected a path ending in .rrd"),
         (None, ["--rrd", "/dev/null/such.rrd"], "cannot write to /dev/null"),
-        (None, ["--rrd", "/proc/no/such.rrd"], "cannot write the outputs"),
+        (None, ["--rrd", "/proc/no/such.rrd"], "--rrd: cannot write to /proc/no/such.rrd"),
         (None, ["--planner", "mcts", "--iterations", "0"], "tree_iterations: must be at least 1"),
         (None, ["--planner", "qmdp", "--discount", "1.5"], "tree_discount: must be in (0, 1)"),
         (None, ["--time-budget-ms", "-5"], "tree_time_budget_ms: must be a positive number"),

@@ -169,16 +169,18 @@ def test_settings_a_config_file_and_knobs_set_the_scenario(tmp_path):
         ({"actuator_lag": 0.05}, "knob actuator_lag acts on the MuJoCo world only"),
         ({"actuator_lag": 0.05, "mujoco_actuator_lag": 0.1}, "both given"),
         ({"config": "no/such.toml"}, "config file not found"),
-        ({"render_mode": "text"}, "render_mode must be None or 'rgb_array'"),
+        ({"render_mode": "text"}, "render_mode 'text' is not offered; use 'rgb_array'"),
+        # gymnasium.make would wrap the env in a pygame window; the entry point refuses
+        ({"render_mode": "human"}, "render_mode 'human' is not offered; use 'rgb_array'"),
+        ({"render_mode": "rgb_array_list"}, "render_mode 'rgb_array_list' is not offered"),
     ],
 )
 def test_bad_settings_are_one_clear_error(settings, message):
     with pytest.raises(ConfigError, match=message) as error:
         BoxPushEnv(**settings)
     assert "\n" not in str(error.value)
-    if "render_mode" not in settings:  # gymnasium.make takes render modes up itself
-        with pytest.raises(ConfigError, match=message):
-            gymnasium.make(ENV_ID, **settings)
+    with pytest.raises(ConfigError, match=message):
+        gymnasium.make(ENV_ID, **settings)
 
 
 def test_bad_resets_and_steps_are_clear_errors():

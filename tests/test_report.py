@@ -312,5 +312,5 @@ def test_unusable_stores_are_one_line_errors(tmp_path, store_path):
 def test_cli_reports_a_missing_store_in_one_line(tmp_path):
     p = dualctrl("report", "--db", tmp_path / "missing.sqlite", "--out", tmp_path / "out")
     assert p.returncode == 2
-    assert p.stderr.count("\n") == 1 and p.stderr.startswith("error: results store not found")
+    assert p.stderr.count("\n") == 1 and p.stderr.startswith("error: --db: results store not found")
     assert not (tmp_path / "out").exists()

@@ -41,7 +41,7 @@ def test_reward_preset_expands_and_clashes():
         ({"stepz": 3}, "unknown setting 'stepz'"),
         ({"steps": 0}, "steps: must be at least 1"),
         ({"steps": 2.5}, "steps: expected an integer"),
-        ({"process_noise": -1.0}, "process_noise: must be a non-negative"),
+        ({"process_noise": -1.0}, r"process_noise: must be in \[0, 100\]"),
         ({"param_lower_bound": 0.0}, "param_lower_bound: must be a positive number"),
         ({"process_noise": "high"}, "process_noise: expected a number"),
         ({"truth": "reality"}, "truth: expected one of"),

@@ -140,7 +140,7 @@ def test_config_file_in_the_scenario_table(tmp_path):
         (
             '[sweep]\nname = "x"\nseed = 1\ntrials = 1\nplanners = ["mpc"]\n'
             "[grid]\nprocess_noise = [0.01, -1.0]\n",
-            "condition 'process_noise=-1.0': process_noise: must be a non-negative",
+            "condition 'process_noise=-1.0': process_noise: must be in [0, 100]",
         ),
         (
             '[sweep]\nname = "x"\nseed = 1\ntrials = 1\nplanners = ["mpc"]\n'
@@ -181,7 +181,7 @@ def test_bad_spec_is_one_line_exit_2_and_no_store(tmp_path, text, message):
     ("args", "message"),
     [
         (["/no/such/spec.toml", "--db", "{db}"], "sweep spec not found"),
-        (["{spec}", "--db", "{notdb}/r.sqlite"], "cannot create"),
+        (["{spec}", "--db", "{notdb}/r.sqlite"], "notes.txt is not a writable folder"),
         (["{spec}", "--db", "{db}", "--workers", "0"], "--workers must be at least 1"),
         (["{spec}", "--db", "{db}", "--address", "ray://x:1"], "add --backend ray"),
         (["{spec}", "--db", "{notdb}"], "not a usable results store"),

@@ -8,10 +8,15 @@ import argparse
 import os
 import sys
 import time
-from pathlib import Path
 from typing import TYPE_CHECKING
 
 from dualctrl_sim.experiments.executors import BACKENDS, check_options
+from dualctrl_sim.paths import (
+    check_input_file,
+    check_output_file,
+    check_output_folder,
+    path_argument,
+)
 
 if TYPE_CHECKING:
     from dualctrl_sim.experiments.spec import SweepSpec
@@ -36,7 +41,9 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
         "sweep",
         help="run a sweep spec's episodes (planners x conditions x trials) into a results store",
     )
-    sweep.add_argument("spec", type=Path, help="a sweep spec (TOML), e.g. configs/smoke.toml")
+    sweep.add_argument(
+        "spec", type=path_argument, help="a sweep spec (TOML), e.g. configs/smoke.toml"
+    )
     _add_run_options(sweep)
 
     stress = sub.add_parser(
@@ -45,22 +52,22 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
         description=STRESS_DESCRIPTION,
     )
     stress.add_argument(
-        "spec", type=Path, help="a stress spec (TOML), e.g. configs/stress_quick.toml"
+        "spec", type=path_argument, help="a stress spec (TOML), e.g. configs/stress_quick.toml"
     )
     _add_run_options(stress)
 
     report = sub.add_parser(
         "report", help="a Markdown report with plots and CSV tables from a results store"
     )
-    report.add_argument("--db", type=Path, required=True, help="the SQLite results store")
-    report.add_argument("--out", type=Path, required=True, help="the report's folder")
+    report.add_argument("--db", type=path_argument, required=True, help="the SQLite results store")
+    report.add_argument("--out", type=path_argument, required=True, help="the report's folder")
 
 
 def _add_run_options(parser: argparse.ArgumentParser) -> None:
     """The options of a command that runs a spec's episodes into a results store."""
     parser.add_argument(
         "--db",
-        type=Path,
+        type=path_argument,
         required=True,
         help="the SQLite results store (created if missing; episodes already in it are kept "
         "and not run again)",
@@ -107,6 +114,7 @@ def _run_spec(spec: SweepSpec, args: argparse.Namespace) -> int:
     from dualctrl_sim.scene import check_scene
 
     check_options(args.workers, args.backend, args.address)
+    check_output_file(args.db, "--db")
     for scene in {c.scenario.mujoco_scene for c in spec.conditions}:
         check_scene(scene)
     start = time.perf_counter()
@@ -117,7 +125,7 @@ def _run_spec(spec: SweepSpec, args: argparse.Namespace) -> int:
     if not args.quiet:
         print(
             f"{spec.name}: {outcome.total} episodes, {outcome.already} already stored, "
-            f"{outcome.stored} run and stored ({outcome.unstable} unstable) in "
+            f"{outcome.stored} run and stored ({outcome.unstable} unstable or runaway) in "
             f"{time.perf_counter() - start:.1f} s -> {args.db}"
         )
     if outcome.failures:
@@ -134,6 +142,8 @@ def report_command(args: argparse.Namespace) -> int:
     """Write the report of every sweep in a results store."""
     from dualctrl_sim.experiments.report import write_report
 
+    check_input_file(args.db, "--db", "results store")
+    check_output_folder(args.out, "--out")
     paths = write_report(args.db, args.out)
     print(f"wrote {paths['report']} ({len(paths) - 1} more files in {args.out})")
     return 0

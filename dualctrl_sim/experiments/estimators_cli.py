@@ -9,10 +9,8 @@ import argparse
 import shlex
 import sys
 import time
-from pathlib import Path
 
-from dualctrl_sim.outputs import unwritable_ancestor
-from dualctrl_sim.scenario import ConfigError
+from dualctrl_sim.paths import check_output_folder, path_argument
 
 DESCRIPTION = """\
 Score the estimators (ukf, iukf, ekf, pf and variants of them) on the same recorded
@@ -33,10 +31,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         description=DESCRIPTION,
     )
     parser.add_argument(
-        "spec", type=Path, help="a consistency spec (TOML), e.g. configs/estimators.toml"
+        "spec", type=path_argument, help="a consistency spec (TOML), e.g. configs/estimators.toml"
     )
     parser.add_argument(
-        "--out", type=Path, required=True, help="the report's folder (created if missing)"
+        "--out", type=path_argument, required=True, help="the report's folder (created if missing)"
     )
     parser.add_argument("--quiet", action="store_true", help="no progress bar or summary")
 
@@ -49,7 +47,7 @@ def estimators_command(args: argparse.Namespace) -> int:
     from dualctrl_sim.experiments.report.estimators import write_consistency_report
 
     spec = load_consistency_spec(args.spec)
-    _check_folder(args.out)
+    check_output_folder(args.out, "--out")
     start = time.perf_counter()
     total = len(spec.conditions) * spec.episodes * len(spec.estimators)
     with tqdm(total=total, unit="filter", disable=True if args.quiet else None) as bar:
@@ -64,12 +62,3 @@ def estimators_command(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
     return 0
-
-
-def _check_folder(path: Path) -> None:
-    """Fail now, before any work, unless ``path`` is (or can be made) a writable folder."""
-    if path.exists() and not path.is_dir():
-        raise ConfigError(f"--out: {path} is a file, not a folder")
-    existing = unwritable_ancestor(path)
-    if existing is not None:
-        raise ConfigError(f"--out: cannot write to {path} ({existing} is not a writable folder)")

@@ -7,12 +7,10 @@ from __future__ import annotations
 import argparse
 import sys
 import time
-from pathlib import Path
 
 from dualctrl_sim.experiments.commands import add_executor_options
 from dualctrl_sim.experiments.executors import check_options
-from dualctrl_sim.outputs import unwritable_ancestor
-from dualctrl_sim.scenario import ConfigError
+from dualctrl_sim.paths import check_output_file, path_argument
 
 EXIT_FAILED_EPISODES = 1
 
@@ -36,18 +34,18 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     tune.add_argument(
         "spec",
-        type=Path,
+        type=path_argument,
         help="a tuning spec (TOML: [tune] and [scenario]), e.g. configs/tune_quick.toml",
     )
     tune.add_argument(
         "--db",
-        type=Path,
+        type=path_argument,
         required=True,
         help="the SQLite results store the evaluations go to (and are resumed from)",
     )
     tune.add_argument(
         "--out",
-        type=Path,
+        type=path_argument,
         required=True,
         help="the tuned scenario fields to write (a .toml file, written atomically)",
     )
@@ -72,7 +70,8 @@ def tune_command(args: argparse.Namespace) -> int:
 
     tuning = load_tuning(args.spec)
     check_options(args.workers, args.backend, args.address)
-    _check_output(args.out)
+    check_output_file(args.out, "--out", ".toml")
+    check_output_file(args.db, "--db")
     start = time.perf_counter()
     with ResultsStore(args.db) as store:
         outcome = run_tuning(
@@ -97,14 +96,3 @@ def tune_command(args: argparse.Namespace) -> int:
             f" -> {args.out}: " + ", ".join(f"{k} {v:g}" for k, v in values.items())
         )
     return 0
-
-
-def _check_output(path: Path) -> None:
-    """Fail now, before any work, unless ``path`` is a .toml file that can be written."""
-    if path.suffix != ".toml":
-        raise ConfigError(f"--out: expected a path ending in .toml, got {path}")
-    if path.is_dir():
-        raise ConfigError(f"--out: {path} is a folder")
-    existing = unwritable_ancestor(path.absolute().parent)
-    if existing is not None:
-        raise ConfigError(f"--out: cannot write to {path} ({existing} is not a writable folder)")
