@@ -5,7 +5,9 @@ method) and ``report`` on it, ``bench`` the hot paths.
 
 Errors a user can cause end with one line on stderr and exit code 2, and nothing written; a
 planner that fails at run time ends with one line and exit code 1 (``--debug`` shows its
-traceback); Ctrl-C stops any command at once with exit code 130.
+traceback); an episode that runs away (its truth or belief stops being finite) writes its
+outputs up to that step, says so in one line and exits with code 3; Ctrl-C stops any command
+at once with exit code 130.
 """
 
 from __future__ import annotations
@@ -22,13 +24,13 @@ from typing import Any, NoReturn
 
 from tqdm import tqdm
 
-from dualctrl_sim import interrupts
+from dualctrl_sim import compile_notice, interrupts
 from dualctrl_sim.domains import Choice
 from dualctrl_sim.episode_log import PlannerFault
 from dualctrl_sim.experiments import commands as experiment_commands
 from dualctrl_sim.experiments import estimators_cli, tune_cli
 from dualctrl_sim.model import REWARD_PRESETS
-from dualctrl_sim.outputs import unwritable_ancestor
+from dualctrl_sim.paths import check_output_file, check_output_folder, path_argument
 from dualctrl_sim.scenario import (
     FIELDS,
     OPTION_GROUPS,
@@ -36,12 +38,15 @@ from dualctrl_sim.scenario import (
     ConfigError,
     Scenario,
     build_scenario,
+    check_settings,
     load_toml,
 )
 from dualctrl_sim.truth.knobs import KNOBS, parse_knobs
 
 EXIT_USAGE = 2
 EXIT_RUNTIME = 1
+# The episode ran away (its truth or belief stopped being finite): its outputs are written.
+EXIT_RUNAWAY = 3
 DESCRIPTION = (
     "A benchmark for dual control: a robot pushes a box whose mass, friction, inertia and "
     "contact offset are unknown and drift, estimating them while it steers the box to the "
@@ -106,24 +111,28 @@ def build_parser() -> argparse.ArgumentParser:
     _add_scenario_options(run.add_argument_group(OPTION_GROUPS["rollout"]), "rollout")
     run.add_argument(
         "--out",
-        type=Path,
+        type=path_argument,
         default=Path("runs/latest"),
         help="output directory (default: runs/latest)",
     )
-    run.add_argument("--rrd", type=Path, help="also write a Rerun recording of the episode here")
+    run.add_argument(
+        "--rrd", type=path_argument, help="also write a Rerun recording of the episode here"
+    )
     run.add_argument(
         "--tree-steps",
         default="every:10",
         help="steps whose search tree is drawn in the recording: 0,10,20 | every:N | none "
         "(default: every:10; tree planners only)",
     )
-    run.add_argument("--video", type=Path, help="also render the episode to this .mp4")
+    run.add_argument("--video", type=path_argument, help="also render the episode to this .mp4")
     _add_video_options(run)
     run.add_argument("--quiet", action="store_true", help="print nothing on success")
 
     render = sub.add_parser("render", help="render a saved episode (its arrays.npz) to an mp4")
-    render.add_argument("episode", type=Path, help="a run's output folder or its arrays.npz")
-    render.add_argument("--out", type=Path, required=True, help="the .mp4 to write")
+    render.add_argument(
+        "episode", type=path_argument, help="a run's output folder or its arrays.npz"
+    )
+    render.add_argument("--out", type=path_argument, required=True, help="the .mp4 to write")
     render.add_argument("--scene", default="", help="an MJCF scene (default: the bundled one)")
     _add_video_options(render)
 
@@ -146,14 +155,16 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="keep the scenario's process noise and drift (default: off, the physics alone)",
     )
-    error.add_argument("--json", type=Path, help="also write the rows as JSON")
+    error.add_argument("--json", type=path_argument, help="also write the rows as JSON")
 
     experiment_commands.add_parsers(sub)
     tune_cli.add_parser(sub)
     estimators_cli.add_parser(sub)
 
     bench = sub.add_parser("bench", help="micro-benchmarks of the UKF, MPC and model")
-    bench.add_argument("--json", type=Path, help="also write the results as a flat JSON object")
+    bench.add_argument(
+        "--json", type=path_argument, help="also write the results as a flat JSON object"
+    )
     bench.add_argument("--quick", action="store_true", help="fewer repetitions (a smoke check)")
     return parser
 
@@ -164,7 +175,10 @@ def _add_world_options(
     """Options that choose the scenario and its world: config, truth, knobs, and (unless
     ``model`` is false) the model's discretisation."""
     parser.add_argument(
-        "--config", type=Path, help="TOML file of scenario settings (CLI options override it)"
+        "--config",
+        type=path_argument,
+        help="TOML file of scenario settings (--knob, --set and the fields' own options override "
+        "it; every source is checked, even where overridden)",
     )
     _add_field_option(parser, "truth", default=truth_default)
     parser.add_argument(
@@ -180,7 +194,8 @@ def _add_world_options(
         default=[],
         metavar="FIELD=VALUE",
         help="any scenario field (repeatable; VALUE in TOML syntax, a bare word as a string; "
-        "docs/fields.md lists them)",
+        "docs/fields.md lists them); overrides --config and --knob, and a field's own option "
+        "(e.g. --steps) overrides it",
     )
     for option, name in SCENARIO_OPTIONS.items():
         world = FIELDS[name].metadata["group"] == "world" and option != "truth"
@@ -229,19 +244,23 @@ def _scenario_from_args(
     args: argparse.Namespace, defaults: dict[str, Any] | None = None
 ) -> Scenario:
     """The scenario's defaults, then the command's own ``defaults``, then the --config file,
-    then the command-line options and knobs."""
+    then the knobs, then --set, then the options of the fields (each later source wins).
+    Each source is checked on its own first, so a bad value is an error even where a later
+    source overrides it."""
     values: dict[str, Any] = dict(defaults or {})
-    values |= load_toml(args.config) if args.config else {}
-    values |= parse_knobs(args.knob)
-    values |= _parse_sets(getattr(args, "set", []))
+    sources = [(f"--config {args.config}", load_toml(args.config) if args.config else {})]
+    sources.append(("--knob", parse_knobs(args.knob)))
+    sources.append(("--set", _parse_sets(getattr(args, "set", []))))
     for option, field_name in SCENARIO_OPTIONS.items():
         value = getattr(args, option, None)
-        if value is None:
-            continue
-        if field_name == "reward_preset":  # the CLI preset overrides the config's weights
+        if value is not None:
+            sources.append((f"--{option.replace('_', '-')}", {field_name: value}))
+    for source, settings in sources:
+        check_settings(settings, source)
+        if "reward_preset" in settings:  # a later preset overrides earlier weights
             for key in ("reward_position", "reward_velocity", "reward_input", "reward_preset"):
                 values.pop(key, None)
-        values[field_name] = value
+        values |= settings
     if getattr(args, "bound", None) is not None:
         values["tree_bounding"] = True
     return build_scenario(values)
@@ -271,19 +290,31 @@ def _check_knobs_apply(knobs: list[str], scenario: Scenario) -> None:
             fail(f"--knob {name} acts on the MuJoCo world only; add --truth mujoco")
 
 
+def _total(summary: dict[str, Any]) -> str:
+    """The total reward as printed: none for an episode that ran away."""
+    if summary["total_reward"] is None:
+        return f"none ({summary['status']})"
+    return f"{summary['total_reward']:.2f}"
+
+
+def _number(x: float, decimals: int) -> str:
+    """``x`` with ``decimals`` decimals, or in scientific notation where it is huge."""
+    return f"{x:.{decimals}f}" if abs(x) < 1e6 else f"{x:.3g}"
+
+
 def _print_summary(summary: dict[str, Any], paths: dict[str, Path]) -> None:
     err = summary["param_abs_error_final"]
     lines = [
         f"planner {summary['planner']}  truth {summary['truth']}  seed {summary['seed']}  "
         f"episode {summary['episode']}  steps {summary['steps']}",
-        f"total reward          {summary['total_reward']:.2f}",
-        f"final position error  {summary['final_position_error']:.3f} m   "
-        f"final speed {summary['final_speed']:.3f} m/s",
-        "final |param error|   " + "  ".join(f"{k} {v:.3f}" for k, v in err.items()),
+        f"total reward          {_total(summary)}",
+        f"final position error  {_number(summary['final_position_error'], 3)} m   "
+        f"final speed {_number(summary['final_speed'], 3)} m/s",
+        "final |param error|   " + "  ".join(f"{k} {_number(v, 3)}" for k, v in err.items()),
         f"{summary['scenario']['estimator'].upper() + ' diverged':<22}{summary['ukf_diverged']} "
         "(max statistic "
-        f"{summary['ukf_divergence_stat_max']:.1f} sigma; parameters alone "
-        f"{summary['ukf_param_divergence_stat_max']:.1f} sigma; "
+        f"{_number(summary['ukf_divergence_stat_max'], 1)} sigma; parameters alone "
+        f"{_number(summary['ukf_param_divergence_stat_max'], 1)} sigma; "
         f"{summary['ukf_repairs']} PD repairs)",
         f"decision time         median {summary['decision_time_ms_median']:.3f} ms   "
         f"max {summary['decision_time_ms_max']:.3f} ms   fallbacks {summary['planner_fallbacks']}",
@@ -292,21 +323,7 @@ def _print_summary(summary: dict[str, Any], paths: dict[str, Path]) -> None:
     print("\n".join(lines))
 
 
-def _check_writable(folder: Path) -> None:
-    """Fail now, before any work, unless ``folder`` exists or can be created, writably."""
-    existing = unwritable_ancestor(folder)
-    if existing is not None:
-        fail(f"cannot write to {folder} ({existing} is not a writable folder)")
-
-
-def _check_output_file(path: Path, option: str) -> None:
-    """Fail now, before any work, unless ``path`` can be written as a file."""
-    if path.is_dir():
-        fail(f"{option}: {path} is a folder; give a file name")
-    _check_writable(path.parent)
-
-
-def _run(args: argparse.Namespace) -> None:
+def _run(args: argparse.Namespace) -> int:
     from dualctrl_sim.episode import run_episode
     from dualctrl_sim.outputs import MARKER, RunOutputs
     from dualctrl_sim.policies import build_policy
@@ -325,16 +342,13 @@ def _run(args: argparse.Namespace) -> None:
         tree_steps = parse_tree_steps(args.tree_steps, scenario.steps)
     except ValueError as exc:
         fail(str(exc))
-    if args.rrd is not None and args.rrd.suffix != ".rrd":
-        fail(f"--rrd: expected a path ending in .rrd, got {args.rrd}")
-    if args.video is not None and args.video.suffix != ".mp4":
-        fail(f"--video: expected a path ending in .mp4, got {args.video}")
+    check_output_folder(args.out, "--out")
+    if args.rrd is not None:
+        check_output_file(args.rrd, "--rrd", ".rrd")
+    if args.video is not None:
+        check_output_file(args.video, "--video", ".mp4")
     policy = build_policy(args.planner, scenario)
     extra = [path for path in (args.rrd, args.video) if path is not None]
-    if args.out.exists() and not args.out.is_dir():
-        fail(f"--out: {args.out} is a file, not a folder")
-    for folder in (args.out, *(path.parent for path in extra)):
-        _check_writable(folder)
     with contextlib.ExitStack() as stack:
         renderer = None
         if args.video is not None:  # opened first: a missing GL backend fails before the run
@@ -342,7 +356,6 @@ def _run(args: argparse.Namespace) -> None:
 
             options = _video_options(args, scenario.mujoco_scene)
             renderer = stack.enter_context(VideoRenderer(options))
-        _say_compiling(policy.planner)
         with tqdm(total=scenario.steps, unit="step", disable=None, leave=False) as bar:
             result = run_episode(
                 scenario, policy, episode=args.episode, tree_steps=tree_steps, progress=bar.update
@@ -362,23 +375,18 @@ def _run(args: argparse.Namespace) -> None:
             saved = result.save(outputs.staged(args.out / MARKER).parent)
             paths = {name: args.out / path.name for name, path in saved.items()} | paths
             outputs.publish()
-        except OSError as exc:  # e.g. a folder that exists on paper only, a full disk
-            fail(f"cannot write the outputs: {exc.strerror or exc} ({exc.filename or ''})")
+        except OSError as exc:  # e.g. a disk that filled during the run
+            fail(f"cannot write the outputs to {args.out}: {exc.strerror or exc}")
     if not args.quiet:
         _print_summary(result.summary(), paths)
-
-
-def _say_compiling(planner: Any) -> None:
-    """Tell the user, before a long silent wait, that a tree search compiles at its first
-    decision."""
-    from planners.base import TreePlanner
-
-    if isinstance(planner, TreePlanner):
+    if result.runaway:
         print(
-            "compiling the tree search (once per process, about 10-20 s) ...",
+            f"error: {result.runaway} (the outputs hold the steps before it; exit code "
+            f"{EXIT_RUNAWAY})",
             file=sys.stderr,
-            flush=True,
         )
+        return EXIT_RUNAWAY
+    return 0
 
 
 def _video_options(args: argparse.Namespace, scene: str) -> Any:
@@ -392,9 +400,7 @@ def _video_options(args: argparse.Namespace, scene: str) -> Any:
 def _render(args: argparse.Namespace) -> None:
     from dualctrl_sim.render import load_episode_arrays, render_episode
 
-    if args.out.suffix != ".mp4":
-        fail(f"--out: expected a path ending in .mp4, got {args.out}")
-    _check_writable(args.out.parent)
+    check_output_file(args.out, "--out", ".mp4")
     episode = load_episode_arrays(args.episode)
     path = render_episode(episode, args.out, _video_options(args, args.scene))
     print(f"wrote {path}")
@@ -406,7 +412,7 @@ def _model_error(args: argparse.Namespace) -> None:
     if args.samples < 1:
         fail(f"--samples must be at least 1, got {args.samples}")
     if args.json is not None:
-        _check_output_file(args.json, "--json")
+        check_output_file(args.json, "--json")
     scenario = _scenario_from_args(args, defaults={"truth": "mujoco"})
     _check_knobs_apply(args.knob, scenario)
     knobs = " ".join(args.knob) if args.knob else None
@@ -461,7 +467,7 @@ def _bench(args: argparse.Namespace) -> None:
     from dualctrl_sim.bench import run_benchmarks
 
     if args.json is not None:
-        _check_output_file(args.json, "--json")
+        check_output_file(args.json, "--json")
     results = run_benchmarks(
         quick=args.quick, say=lambda what: print(f"bench: {what} ...", file=sys.stderr, flush=True)
     )
@@ -471,7 +477,6 @@ def _bench(args: argparse.Namespace) -> None:
     if args.json:
         from dualctrl_sim.results import write_atomic
 
-        args.json.parent.mkdir(parents=True, exist_ok=True)
         write_atomic(args.json, lambda fh: fh.write(json.dumps(results, indent=2).encode()))
 
 
@@ -491,6 +496,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.command != "report":  # the report reads a store only
         _load_mujoco()
     interrupts.install()
+    if not getattr(args, "quiet", False):
+        compile_notice.install()
     try:
         commands = {
             "run": _run,

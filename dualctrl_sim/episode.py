@@ -13,7 +13,7 @@ from collections.abc import Callable, Collection
 
 import numpy as np
 
-from dualctrl_sim.episode_log import EpisodeLog, decide, interrupted
+from dualctrl_sim.episode_log import EpisodeLog, decide, interrupted, runaway_reason
 from dualctrl_sim.estimators import make_estimator
 from dualctrl_sim.interrupts import raise_if_received
 from dualctrl_sim.policies import PolicySetup
@@ -76,18 +76,29 @@ def _run_episode(
     policy.planner.reset()
     log = EpisodeLog(scenario, policy.name, episode)
     log.start(world.state(), belief)
-    for t in range(scenario.steps):
-        raise_if_received()  # a Ctrl-C swallowed while a kernel compiled
-        _request_tree(policy.planner, t in tree_steps)
-        seen = policy.seen(belief, world.state())
-        decision = decide(policy.planner, policy.name, seen, rngs["planner"], t, scenario.u_bound)
-        observation = world.step(decision.u)
-        _show(policy.planner, observation)
-        filtered = estimator.step(belief, decision.u, observation)
-        belief = filtered.belief
-        log.record(decision, observation, filtered, world.state())
-        if progress is not None:
-            progress(1)
+    # Overflow on the way to a runaway is reported as the episode's status, not as warnings.
+    with np.errstate(over="ignore", invalid="ignore"):
+        for t in range(scenario.steps):
+            raise_if_received()  # a Ctrl-C swallowed while a kernel compiled
+            _request_tree(policy.planner, t in tree_steps)
+            seen = policy.seen(belief, world.state())
+            u_bound = scenario.u_bound
+            decision = decide(policy.planner, policy.name, seen, rngs["planner"], t, u_bound)
+            observation = world.step(decision.u)
+            _show(policy.planner, observation)
+            try:
+                filtered = estimator.step(belief, decision.u, observation)
+            except np.linalg.LinAlgError as exc:
+                log.run_away(f"the estimator's update failed ({exc})")
+                break
+            reason = runaway_reason(world.state(), filtered.belief)
+            if reason:
+                log.run_away(reason)
+                break
+            belief = filtered.belief
+            log.record(decision, observation, filtered, world.state())
+            if progress is not None:
+                progress(1)
     return log.result()
 
 

@@ -71,6 +71,16 @@ def decide(
     return Decision(np.clip(u, -u_bound, u_bound), info, seconds)
 
 
+def runaway_reason(true_hyperstate: np.ndarray, belief: GaussianBelief) -> str:
+    """Why an episode cannot go on after a step (its truth or belief is no longer finite),
+    or an empty string if it can."""
+    if not np.all(np.isfinite(true_hyperstate)):
+        return "the true hyperstate is not finite"
+    if not (np.all(np.isfinite(belief.mean)) and np.all(np.isfinite(belief.cov))):
+        return "the belief is not finite"
+    return ""
+
+
 class EpisodeLog:
     """Per-step arrays of one episode, preallocated; ``start`` records the state before the
     first step, ``record`` each step, ``result`` hands them over as an EpisodeResult."""
@@ -92,6 +102,7 @@ class EpisodeLog:
         self.repairs = np.zeros(steps, dtype=np.int64)
         self.fallbacks = 0
         self.infos: list[dict[str, Any]] = []
+        self.runaway = ""
         self._t = 0
 
     def start(self, true_hyperstate: np.ndarray, belief: GaussianBelief) -> None:
@@ -115,6 +126,10 @@ class EpisodeLog:
         self._t = t + 1
         self._state(t + 1, true_hyperstate, filtered.belief)
 
+    def run_away(self, reason: str) -> None:
+        """Stop the log before the step it is at: that step's truth or belief broke down."""
+        self.runaway = f"runaway at step {self._t}: {reason}"
+
     def _state(self, k: int, true_hyperstate: np.ndarray, belief: GaussianBelief) -> None:
         self.true_xi[k] = true_hyperstate
         self.means[k] = belief.mean
@@ -126,21 +141,23 @@ class EpisodeLog:
         )
 
     def result(self) -> EpisodeResult:
-        """The whole episode's record."""
+        """The whole episode's record: its steps up to a runaway, if it ran away."""
+        steps, states = self._t, self._t + 1
         return EpisodeResult(
             planner=self.planner,
             scenario=self.scenario,
             episode=self.episode,
-            true_hyperstate=self.true_xi,
-            belief_mean=self.means,
-            belief_cov=self.covs,
-            action=self.actions,
-            reward=self.rewards,
-            observation=self.observations,
-            decision_time_s=self.decision_s,
-            divergence_stat=self.divergence,
-            param_divergence_stat=self.param_divergence,
-            ukf_repairs=self.repairs,
+            true_hyperstate=self.true_xi[:states],
+            belief_mean=self.means[:states],
+            belief_cov=self.covs[:states],
+            action=self.actions[:steps],
+            reward=self.rewards[:steps],
+            observation=self.observations[:steps],
+            decision_time_s=self.decision_s[:steps],
+            divergence_stat=self.divergence[:states],
+            param_divergence_stat=self.param_divergence[:states],
+            ukf_repairs=self.repairs[:steps],
             planner_fallbacks=self.fallbacks,
             planner_info=tuple(self.infos),
+            runaway=self.runaway,
         )

@@ -125,10 +125,3 @@ def test_version_and_a_description_that_ends_its_sentence(capsys):
     assert capsys.readouterr().out.startswith("dualctrl 0.")
     description = build_parser().description
     assert description.endswith(".") and "``" not in description
-
-
-def test_a_tree_planner_says_it_is_compiling_before_the_wait(tmp_path, capsys):
-    out = tmp_path / "run"
-    args = ["run", "--planner", "qmdp", "--iterations", "50", "--steps", "1"]
-    assert main([*args, "--out", str(out), "--quiet"]) == 0
-    assert "compiling the tree search" in capsys.readouterr().err

@@ -234,7 +234,7 @@ def tiny(tmp_path_factory):
     spec, db, out = write(folder, TINY), folder / "results.sqlite", folder / "report"
     p = dualctrl("stress", spec, "--db", db, "--workers", "1")
     assert p.returncode == 0, p.stderr
-    assert "28 episodes, 0 already stored, 28 run and stored (2 unstable)" in p.stdout
+    assert "28 episodes, 0 already stored, 28 run and stored (2 unstable or runaway)" in p.stdout
     again = dualctrl("stress", spec, "--db", db, "--workers", "1")
     assert again.returncode == 0 and "28 already stored, 0 run and stored" in again.stdout
     report = dualctrl("report", "--db", db, "--out", out)

@@ -68,7 +68,7 @@ def test_smoke_sweep_on_two_workers_equals_one_worker(one_worker, tmp_path):
     db = tmp_path / "results.sqlite"
     p = dualctrl("sweep", SMOKE, "--db", db, "--workers", "2")
     assert p.returncode == 0, p.stderr
-    assert "30 episodes, 0 already stored, 30 run and stored (0 unstable)" in p.stdout
+    assert "30 episodes, 0 already stored, 30 run and stored (0 unstable or runaway)" in p.stdout
     assert "30/30" in p.stderr and "ep/s" in p.stderr  # the progress bar
     reference = outcomes(one_worker)
     assert outcomes(db) == reference

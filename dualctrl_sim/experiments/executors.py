@@ -8,20 +8,26 @@ task, never on the worker, so the executors are interchangeable.
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import importlib.util
 import multiprocessing
 import os
+import queue
 import signal
 import sys
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any
 
+from dualctrl_sim import compile_notice
 from dualctrl_sim.experiments.spec import EpisodeTask
 from dualctrl_sim.scenario import ConfigError
 
 BACKENDS = ("local", "ray")
+HEARTBEAT_S = 1.0  # the longest a local sweep's parent waits without a word to its caller
+# Called with the workers' compile notices since the last call (often none).
+Heartbeat = Callable[[list[str]], None]
 
 # One thread per worker: the workers are the parallelism, and BLAS threads on top of them
 # would only contend for the same cores.
@@ -66,32 +72,59 @@ def _delivered(outcome: TaskOutcome) -> TaskOutcome:
     return outcome
 
 
-def _worker_init(parent_pid: int) -> None:
+def _worker_init(parent_pid: int, notices: Any) -> None:
     """Leave Ctrl-C to the parent, and die with the parent even if it is killed outright
     (``kill -9``), instead of living on as an orphan holding a core. (OSQP takes SIGINT
     over while it solves all the same: the MPC on OSQP raises it as KeyboardInterrupt, and
-    ``run_safely`` hands that back as an interrupted task.)"""
+    ``run_safely`` hands that back as an interrupted task.) The worker's compile notices go
+    to the parent through the queue ``notices``."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     if sys.platform.startswith("linux"):
         pr_set_pdeathsig = 1
         ctypes.CDLL(None, use_errno=True).prctl(pr_set_pdeathsig, signal.SIGKILL)
     if os.getppid() != parent_pid:  # the parent died before the line above
         os._exit(1)
+    worker = multiprocessing.current_process().name.rpartition("-")[2]
+    compile_notice.install(say=notices.put, prefix=f"worker {worker}: ")
 
 
-def run_local(tasks: Sequence[EpisodeTask], workers: int) -> Iterator[TaskOutcome]:
-    """Run ``tasks`` on a pool of ``workers`` processes, yielding in order of completion."""
+def run_local(
+    tasks: Sequence[EpisodeTask], workers: int, heartbeat: Heartbeat | None = None
+) -> Iterator[TaskOutcome]:
+    """Run ``tasks`` on a pool of ``workers`` processes, yielding in order of completion;
+    ``heartbeat`` gets the workers' compile notices at least every ``HEARTBEAT_S``."""
     for name, value in SINGLE_THREADED.items():
         os.environ.setdefault(name, value)
     context = multiprocessing.get_context("spawn")  # no inherited locks or compiled state
-    pool = context.Pool(workers, initializer=_worker_init, initargs=(os.getpid(),))
+    notices = context.Queue()
+    pool = context.Pool(workers, initializer=_worker_init, initargs=(os.getpid(), notices))
     try:
-        for outcome in pool.imap_unordered(run_safely, tasks, chunksize=1):
+        outcomes = pool.imap_unordered(run_safely, tasks, chunksize=1)
+        while True:
+            try:
+                outcome = outcomes.next(timeout=HEARTBEAT_S)
+            except multiprocessing.TimeoutError:
+                _beat(heartbeat, notices)
+                continue
+            except StopIteration:
+                break
+            _beat(heartbeat, notices)
             yield _delivered(outcome)
         pool.close()
     finally:
         pool.terminate()  # on Ctrl-C or an error in the parent: stop the workers now
         pool.join()
+        notices.close()
+
+
+def _beat(heartbeat: Heartbeat | None, notices: Any) -> None:
+    """Hand ``heartbeat`` the notices the workers have sent since the last beat."""
+    messages = []
+    with contextlib.suppress(queue.Empty):
+        while True:
+            messages.append(notices.get_nowait())
+    if heartbeat is not None:
+        heartbeat(messages)
 
 
 def run_ray(
@@ -142,10 +175,16 @@ def check_options(workers: int, backend: str, address: str | None) -> None:
 
 
 def run_tasks(
-    tasks: Sequence[EpisodeTask], workers: int, backend: str = "local", address: str | None = None
+    tasks: Sequence[EpisodeTask],
+    workers: int,
+    backend: str = "local",
+    address: str | None = None,
+    heartbeat: Heartbeat | None = None,
 ) -> Iterator[TaskOutcome]:
-    """Run ``tasks`` with the named backend."""
+    """Run ``tasks`` with the named backend; ``heartbeat`` (local backend) is called at
+    least every ``HEARTBEAT_S`` with the workers' compile notices since the last call (Ray
+    keeps its workers' output in its own logs)."""
     check_options(workers, backend, address)
     if backend == "ray":
         return run_ray(tasks, workers, address)
-    return run_local(tasks, workers)
+    return run_local(tasks, workers, heartbeat)

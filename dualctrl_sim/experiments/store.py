@@ -9,6 +9,7 @@ kept as raw little-endian blobs (``rewards`` float64, ``param_abs_error`` float3
 
 from __future__ import annotations
 
+import contextlib
 import json
 import sqlite3
 from collections.abc import Iterable
@@ -59,7 +60,7 @@ CREATE TABLE IF NOT EXISTS episodes (
     condition TEXT NOT NULL,
     trial INTEGER NOT NULL,
     seed INTEGER NOT NULL,
-    status TEXT NOT NULL,              -- ok | unstable (the simulation blew up)
+    status TEXT NOT NULL,              -- ok | unstable (MuJoCo blew up) | runaway
     error TEXT NOT NULL,
     steps INTEGER NOT NULL,
     total_reward REAL,
@@ -105,8 +106,10 @@ ARRAY_TYPES = {"rewards": "<f8", "param_abs_error": "<f4", "decision_ms": "<f4"}
 
 
 def encode_array(name: str, values: np.ndarray) -> bytes:
-    """A per-step array as the blob its column holds."""
-    return np.ascontiguousarray(values, dtype=ARRAY_TYPES[name]).tobytes()
+    """A per-step array as the blob its column holds (a value beyond float32's range as
+    infinity, which is what it is at that precision)."""
+    with np.errstate(over="ignore"):
+        return np.ascontiguousarray(values, dtype=ARRAY_TYPES[name]).tobytes()
 
 
 def decode_array(name: str, blob: bytes | None) -> np.ndarray:
@@ -117,6 +120,20 @@ def decode_array(name: str, blob: bytes | None) -> np.ndarray:
     return values.reshape(-1, N_PARAM) if name == "param_abs_error" else values
 
 
+def _read_only_uri(path: Path) -> str:
+    """The URI that opens ``path`` read-only. A store a writer left in WAL mode (an older
+    one, or one whose writer was killed) needs ``-wal`` and ``-shm`` files to be read, which
+    a read-only connection would create and leave behind: where no ``-wal`` file exists no
+    writer has it open, and it is opened as immutable instead, which needs neither."""
+    uri = f"{path.absolute().as_uri()}?mode=ro"
+    with path.open("rb") as fh:
+        header = fh.read(20)
+    wal_mode = len(header) == 20 and header[18] == 2  # the file format's read version
+    if wal_mode and not Path(f"{path}-wal").exists():
+        uri += "&immutable=1"
+    return uri
+
+
 class ResultsStore:
     """An open results store; creates the file and its tables on first use."""
 
@@ -124,6 +141,7 @@ class ResultsStore:
         """Open the store at ``path``; ``create=False`` opens an existing one read-only (a
         report never writes to it, and a file that is not a store is left as it was)."""
         self.path = Path(path)
+        self._writable = create
         if not create and not self.path.is_file():
             raise ConfigError(f"results store not found: {self.path}")
         if create:
@@ -135,7 +153,7 @@ class ResultsStore:
             if create:
                 self._db = sqlite3.connect(self.path, timeout=60)
             else:
-                self._db = sqlite3.connect(f"{self.path.absolute().as_uri()}?mode=ro", uri=True)
+                self._db = sqlite3.connect(_read_only_uri(self.path), uri=True)
             self._check_schema(create)
             self._columns = {
                 table: {row[1] for row in self._db.execute(f"PRAGMA table_info({table})")}
@@ -171,7 +189,13 @@ class ResultsStore:
             self._db.execute("PRAGMA synchronous=NORMAL")  # durable against a killed process
 
     def close(self) -> None:
-        """Close the file (every episode is already committed)."""
+        """Close the file (every episode is already committed). A writer leaves the store in
+        rollback-journal mode, so that a reader opening it read-only later makes no ``-wal``
+        and ``-shm`` files beside it (a reader cannot remove them)."""
+        if self._writable:
+            self._db.execute("PRAGMA busy_timeout=100")  # don't wait on another writer
+            with contextlib.suppress(sqlite3.OperationalError):  # which still has it open
+                self._db.execute("PRAGMA journal_mode=DELETE")
         self._db.close()
 
     def __enter__(self) -> ResultsStore:

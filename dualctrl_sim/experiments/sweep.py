@@ -4,6 +4,7 @@ one as they finish, with a progress bar (episodes done, rate, ETA) on stderr."""
 from __future__ import annotations
 
 import sys
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from tqdm import tqdm
@@ -16,8 +17,8 @@ from dualctrl_sim.experiments.store import ResultsStore
 @dataclass
 class SweepOutcome:
     """What a sweep did: episodes in the spec, already stored before it, stored by it
-    (unstable ones counted apart), and the tasks that failed with an error (not stored, so
-    the next run retries them)."""
+    (unstable or runaway ones counted apart), and the tasks that failed with an error (not
+    stored, so the next run retries them)."""
 
     total: int
     already: int
@@ -44,12 +45,9 @@ def run_sweep(
     outcome = SweepOutcome(total=len(tasks), already=len(tasks) - len(missing))
     if not missing:
         return outcome
-    results = run_tasks(missing, workers, backend, address)
     if progress:
         print(
-            f"{spec.name}: {len(missing)} episodes to run on {workers} worker(s); each worker "
-            "compiles the kernels once before its first episode (a tree planner's search "
-            "about 10-20 s), so the bar may rest at its start for a while",
+            f"{spec.name}: {len(missing)} episodes to run on {workers} worker(s)",
             file=sys.stderr,
             flush=True,
         )
@@ -63,6 +61,7 @@ def run_sweep(
         mininterval=0.5 if sys.stderr.isatty() else 10.0,
         dynamic_ncols=True,
     ) as bar:
+        results = run_tasks(missing, workers, backend, address, _heartbeat(bar))
         for result in results:
             if result.row is None:
                 task = result.task
@@ -72,6 +71,20 @@ def run_sweep(
                 bar.write(f"episode failed: {outcome.failures[-1]}", file=sys.stderr)
             else:
                 outcome.stored += int(store.add_episode(result.row))
-                outcome.unstable += int(result.row["status"] == "unstable")
+                outcome.unstable += int(result.row["status"] != "ok")
             bar.update()
     return outcome
+
+
+def _heartbeat(bar: tqdm) -> Callable[[list[str]], None]:
+    """What the executor calls at least every second: the workers' compile notices as lines
+    above the bar, and the bar redrawn on a terminal, so that its clock never stops while
+    the workers compile."""
+
+    def beat(messages: list[str]) -> None:
+        for message in messages:
+            bar.write(message, file=sys.stderr)
+        if sys.stderr.isatty():
+            bar.refresh()
+
+    return beat

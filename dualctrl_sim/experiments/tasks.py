@@ -23,7 +23,8 @@ from dualctrl_sim.truth.mujoco import UnstableSimulation
 
 def run_task(task: EpisodeTask) -> dict[str, Any]:
     """Run ``task``'s episode and return its results-store row. A simulation that blows up
-    is a result too (status ``unstable``, no reward): rerunning it would blow up again."""
+    is a result too (status ``unstable``, no reward): rerunning it would blow up again; so is
+    an episode whose truth or belief stops being finite (status ``runaway``)."""
     start = time.perf_counter()
     row: dict[str, Any] = {
         "spec_hash": task.spec_hash,
@@ -38,6 +39,9 @@ def run_task(task: EpisodeTask) -> dict[str, Any]:
     except UnstableSimulation as exc:
         row |= {"status": "unstable", "error": str(exc)}
     else:
+        if result.runaway:
+            row |= {"status": "runaway", "error": result.runaway}
+            return _finish(row, start)
         summary = result.summary()
         decision_ms = result.decision_time_s * 1e3
         row |= {
@@ -60,6 +64,11 @@ def run_task(task: EpisodeTask) -> dict[str, Any]:
             "planner_fallbacks": summary["planner_fallbacks"],
             "ukf_repairs": summary["ukf_repairs"],
         }
+    return _finish(row, start)
+
+
+def _finish(row: dict[str, Any], start: float) -> dict[str, Any]:
+    """``row`` with its wall time, the package versions and the time it finished."""
     row["wall_s"] = time.perf_counter() - start
     row["versions"] = json.dumps(package_versions())
     row["finished_at"] = datetime.now(UTC).isoformat(timespec="seconds")

@@ -47,7 +47,7 @@ SUMMARY_CSV = (
     "spec", "condition", "planner", "n", "unstable", "mean", "sem", "median", "ukf_diverged",
     "ukf_param_diverged", "out_of_bound_fraction", "decision_ms_median", "success_rate",
 )  # fmt: skip
-STORED = (*EPISODE_CSV[2:], "steps", "rewards", "param_abs_error", "decision_ms")
+STORED = (*EPISODE_CSV[2:], "error", "steps", "rewards", "param_abs_error", "decision_ms")
 NUMERIC = (
     "total_reward", "ukf_diverged", "ukf_param_diverged", "out_of_bound_fraction",
     "param_abs_error_mean", "success", "steps",

@@ -54,17 +54,33 @@ def _blank_nan(values: list[Any]) -> list[Any]:
 
 def counts_table(sweeps: list[Sweep]) -> str:
     """Markdown: per sweep, its paper figure, conditions, planners, and the episodes stored
-    against those planned, finished and unstable."""
+    against those planned, finished, unstable (the MuJoCo simulation blew up) and run away
+    (the truth or the belief stopped being finite)."""
     rows = []
     for s in sweeps:
         expected = len(s.conditions) * len(s.spec["planners"]) * s.spec["trials"]
+        status = [r["status"] for r in s.rows]
         rows.append(
             [f"`{s.spec['name']}`", s.spec["paper_figure"] or "-", len(s.conditions),
              ", ".join(s.spec["planners"]), s.spec["trials"], f"{len(s.rows)} / {expected}",
-             int(s.ok.sum()), int(np.sum(~s.ok))]
+             int(s.ok.sum()), status.count("unstable"), status.count("runaway")]
         )  # fmt: skip
     header = ["sweep", "paper figure", "conditions", "planners", "trials", "stored / planned"]
-    return markdown_table([*header, "ok", "unstable"], rows)
+    return markdown_table([*header, "ok", "unstable", "runaway"], rows)
+
+
+def unfinished_lines(sweeps: list[Sweep], limit: int = 10) -> list[str]:
+    """Markdown list items of the first ``limit`` episodes that did not finish (unstable or
+    run away), each with its stored reason, and how many more there are."""
+    unfinished = [(s, r) for s in sweeps for r in s.rows if r["status"] != "ok"]
+    lines = [
+        f"- `{s.spec['name']}` / {r['condition']} / `{r['planner']}` / trial {r['trial']}: "
+        f"{r['status']} ({r['error']})"
+        for s, r in unfinished[:limit]
+    ]
+    if len(unfinished) > limit:
+        lines.append(f"- and {len(unfinished) - limit} more (episodes.csv has their status)")
+    return lines
 
 
 # -- decision times ---------------------------------------------------------------------------

@@ -47,6 +47,7 @@ from dualctrl_sim.experiments.report.overview import (
     episode_rows,
     reproduce_section,
     summary_rows,
+    unfinished_lines,
 )
 from dualctrl_sim.experiments.report.paper import (
     claims_section,
@@ -159,9 +160,13 @@ def _markdown(
                 if "robust" in paths
                 else ""
             )
-            + ". Unstable episodes (the simulation blew up) are counted, not averaged.",
+            + ". Unstable episodes (the MuJoCo simulation blew up) and runaway ones (the "
+            "truth or the belief stopped being finite) are counted, not averaged.",
             counts_table(sweeps),
         ]
+        unfinished = unfinished_lines(sweeps)
+        if unfinished:
+            parts.append("Episodes that did not finish:\n\n" + "\n".join(unfinished))
     for sweep in sweeps:
         if sweep.spec["kind"] == "stress":
             parts += stress_section(sweep)
