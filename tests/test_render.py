@@ -2,6 +2,7 @@
 
 import ctypes.util
 import dataclasses
+import math
 import os
 import subprocess
 import sys
@@ -25,6 +26,8 @@ from dualctrl_sim.render import (
     load_episode_arrays,
     render_episode,
 )
+from dualctrl_sim.render.overlay import header_lines, planner_label, table_lines
+from dualctrl_sim.render.video import frame_rows
 from dualctrl_sim.scenario import ConfigError, Scenario
 
 STEPS = 5
@@ -37,6 +40,23 @@ def decode(path):
         fps = reader.get_meta_data()["fps"]
         frames = np.stack([frame for frame in reader])  # list() would ask len(): inf
     return frames, fps
+
+
+# Where the overlay is drawn at 640 x 480 (mjFONTSCALE_100: 23-pixel lines from 6 pixels
+# in): the header's 4 lines in the top left corner, the table's 6 in the bottom left one.
+HEADER = np.s_[:100, :220]
+REWARD_LINES = np.s_[55:95, :220]  # the header's third and fourth lines
+TABLE = np.s_[-145:, :220]
+
+
+def white_pixels(frame):
+    """How many pixels of an RGB frame (or a region of one) show the overlay's white text."""
+    return int(np.count_nonzero(frame.min(axis=-1) >= 200))
+
+
+def changed_pixels(a, b, threshold=60):
+    """Where two RGB frames (or regions) differ by more than ``threshold`` in a channel."""
+    return np.abs(a.astype(int) - b.astype(int)).max(axis=-1) > threshold
 
 
 def box_pixels(frame):
@@ -145,8 +165,99 @@ def test_saved_episode_renders(episode, tmp_path):
     episode.save(tmp_path / "run")
     saved = load_episode_arrays(tmp_path / "run")
     np.testing.assert_array_equal(saved.belief_cov, episode.belief_cov)
+    np.testing.assert_array_equal(saved.reward, episode.reward)
+    assert saved.planner == "mpc"
     frames, _ = decode(render_episode(saved, tmp_path / "run" / "video.mp4", SMALL))
     assert len(frames) == STEPS + 1
+
+
+def test_overlay_is_drawn_in_its_corners(episode, video, tmp_path, monkeypatch):
+    """Against the same video filmed without text, the overlay's white text and dark boxes
+    show in the top and bottom left corners, and nothing else changes."""
+    _, frames, _ = video
+    original = draw.FrameRenderer.draw
+    monkeypatch.setattr(draw.FrameRenderer, "draw", lambda self, *row: original(self, *row[:4]))
+    plain, _ = decode(render_episode(episode, tmp_path / "plain.mp4"))
+    for frame, bare in zip(frames, plain, strict=True):
+        changed = changed_pixels(frame, bare)
+        for corner, least_changed, least_white in ((HEADER, 500, 80), (TABLE, 2000, 800)):
+            assert changed[corner].sum() > least_changed  # measured: 1000-1250, 3400-3650
+            assert white_pixels(frame[corner]) > least_white  # measured: 170-310, 1350-1500
+            assert white_pixels(bare[corner]) == 0
+        changed[HEADER] = changed[TABLE] = False
+        assert changed.sum() < 100  # encoding noise
+
+
+def test_saved_episode_without_rewards_or_planner_renders(episode, video, tmp_path):
+    """An episode saved without rewards and summary: the planner is unknown and the
+    header has no reward lines; the table is as before."""
+    episode.save(tmp_path)
+    arrays = dict(np.load(tmp_path / "arrays.npz"))
+    del arrays["reward"]
+    np.savez(tmp_path / "arrays.npz", **arrays)
+    (tmp_path / "summary.json").unlink()
+    saved = load_episode_arrays(tmp_path)
+    assert saved.reward is None and saved.planner is None
+    frames, _ = decode(render_episode(saved, tmp_path / "old.mp4"))
+    _, full, _ = video
+    assert len(frames) == STEPS + 1
+    for frame, with_rewards in zip(frames, full, strict=True):
+        assert changed_pixels(frame[REWARD_LINES], with_rewards[REWARD_LINES]).sum() > 200
+        assert changed_pixels(frame[TABLE], with_rewards[TABLE]).sum() < 20
+
+
+def test_overlay_text_of_a_row():
+    true, mean = np.zeros(11), np.zeros(11)
+    true[6:], mean[6:] = [1.0, 0.5, 2.0, -0.25, 0.125], [1.2, 0.75, np.nan, 3e5, -0.1]
+    cov = np.diag([1.0] * 6 + [0.04, 0.01, 1.0, np.inf, -1.0])
+    assert table_lines(true, mean, cov) == (
+        ("belief", "mean +- 2 sd | true"),
+        ("m", "1.200 +- 0.400 | 1.000"),
+        ("mu_v", "0.750 +- 0.200 | 0.500"),
+        ("J", "nan +- 2.000 | 2.000"),
+        ("rbx", "3.000e+05 +- inf | -0.250"),
+        ("rby", "-0.100 +- nan | 0.125"),
+    )
+    assert header_lines("mcts", 0, 50, None, 0.0) == (
+        ("planner", "mcts"),
+        ("step", "0/50"),
+        ("reward", "-"),
+        ("cumulative", "0.00"),
+    )
+    assert header_lines("mpc", 3, 50, -1.254, -math.inf)[2:] == (
+        ("reward", "-1.25"),
+        ("cumulative", "-inf"),
+    )
+    assert header_lines(None, 7, 50, None, None) == (("planner", "?"), ("step", "7/50"))
+    assert planner_label("") == "?"
+    assert planner_label("café\nmpc") == "caf??mpc"
+    long = planner_label("sb3:" + "d/" * 40 + "model.zip")
+    assert len(long) == 40 and long.startswith("...") and long.endswith("d/model.zip")
+
+
+def test_each_frame_shows_the_reward_of_the_step_that_led_to_it(episode):
+    """Frame k shows reward k - 1 (frame 0 none) and the sum so far; the last frame's
+    sum is the episode's total."""
+    texts = [text for *_, text in frame_rows(episode)]
+    assert len(texts) == STEPS + 1
+    assert dict(texts[0].header) == {
+        "planner": "mpc", "step": f"0/{STEPS}", "reward": "-", "cumulative": "0.00"
+    }  # fmt: skip
+    for k in range(1, STEPS + 1):
+        header = dict(texts[k].header)
+        assert header["step"] == f"{k}/{STEPS}"
+        assert header["reward"] == f"{episode.reward[k - 1]:.2f}"
+    assert header["cumulative"] == f"{episode.summary()['total_reward']:.2f}"
+    k = 2
+    sd = np.sqrt(episode.belief_cov[k, 6, 6])
+    mass = f"{episode.belief_mean[k, 6]:.3f} +- {2 * sd:.3f} | {episode.true_hyperstate[k, 6]:.3f}"
+    assert dict(texts[k].table)["m"] == mass
+
+
+def test_font_grows_with_the_frame():
+    assert [draw.font_scale(h) for h in (16, 246, 480, 720, 1080, 4096)] == [
+        100, 100, 100, 150, 200, 300
+    ]  # fmt: skip
 
 
 def one_line_error(excinfo, *fragments):
@@ -212,6 +323,16 @@ def test_bad_paths_and_arrays(episode, tmp_path):
     with pytest.raises(ConfigError) as excinfo:
         load_episode_arrays(tmp_path)
     one_line_error(excinfo, "not a saved episode")
+    episode.save(tmp_path)
+    (tmp_path / "summary.json").write_text("{")
+    with pytest.raises(ConfigError) as excinfo:
+        load_episode_arrays(tmp_path)
+    one_line_error(excinfo, "summary.json", "not a saved episode's summary")
+    arrays = episode.true_hyperstate, episode.belief_mean, episode.belief_cov
+    rewards = SavedEpisode(*arrays, reward=episode.reward[:-1])
+    with pytest.raises(ConfigError) as excinfo:
+        render_episode(rewards, tmp_path / "x.mp4")
+    one_line_error(excinfo, "episode reward", f"({STEPS},)")
 
 
 def test_failed_render_leaves_nothing_behind(episode, tmp_path, monkeypatch):

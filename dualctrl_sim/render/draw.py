@@ -7,8 +7,11 @@ ghost of the box at the belief mean's pose (2% larger, so the two never z-fight 
 coincide), the estimated contact point (a translucent yellow halo), a line from the
 estimated centre to it, and the belief's 95% position ellipse flat on the floor. A contact
 point can lie inside the box, so a pin rises from each one, true (blue) and estimated
-(yellow), to above the box. The step is written in the top left corner. Floor reflections
-are off: barely visible in the bundled scene, they cost 40% of a frame on software GL.
+(yellow), to above the box. Text is drawn over the picture with MuJoCo's own overlay
+(``mjr_overlay``): the header of ``overlay.FrameText`` (planner, step, rewards) in the top
+left corner and its parameter table (belief against truth) in the bottom left one, in a
+font sized to the frame (``font_scale``). Floor reflections are off: barely visible in the
+bundled scene, they cost 40% of a frame on software GL.
 """
 
 from __future__ import annotations
@@ -23,6 +26,7 @@ from dualctrl_sim.geometry import position_ellipse_axes
 from dualctrl_sim.model import PX, PY, RBX, RBY, TH
 from dualctrl_sim.render.base import RenderError, RenderOptions, one_line
 from dualctrl_sim.render.gl import gl_context
+from dualctrl_sim.render.overlay import FrameText, Lines
 from dualctrl_sim.scenario import ConfigError
 from dualctrl_sim.scene import (
     BOX_BODY,
@@ -48,6 +52,11 @@ ELLIPSE_HEIGHT = 0.008  # m above the floor (z = 0), above the goal marker
 ELLIPSE_HALF_THICKNESS = 0.001  # m
 LINE_WIDTH = 3.0  # pixels
 IDENTITY = np.eye(3).ravel()
+# The overlay's font grows with the frame: mjFONTSCALE_100 (18-pixel letters, 23-pixel
+# lines) at 480 rows, where the header and the table cover under half the height (at 240
+# rows they touch: 100 is the smallest, mjFONTSCALE_50 draws the same letters).
+FONT_SCALES = (100, 150, 200, 250, 300)  # mjtFontScale's values
+FONT_SCALE_ROWS = 480  # frame height of mjFONTSCALE_100
 EXTRA_GEOMS = 64  # room in the mjvScene beyond the model's own geoms, sites and ghosts
 PRIMITIVES = frozenset(
     int(t)
@@ -112,6 +121,11 @@ def _ghost_geoms(model: mujoco.MjModel) -> np.ndarray:
     return np.array(ids)
 
 
+def font_scale(height: int) -> int:
+    """The font scale (an mjtFontScale value) of a frame ``height`` pixels high."""
+    return min(FONT_SCALES, key=lambda scale: abs(scale - 100 * height / FONT_SCALE_ROWS))
+
+
 def ellipse_axes(covs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The drawn position ellipses (semi-axes N x 2, angles N) of a series of belief
     covariances; NaN where a covariance's position block is not finite."""
@@ -161,7 +175,7 @@ class FrameRenderer:
         glob = model.vis.global_
         self.gl = gl_context(backend, glob.offwidth, glob.offheight)
         try:
-            self.context = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_150)
+            self.context = mujoco.MjrContext(model, font_scale(options.height))
             mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, self.context)
         except Exception as exc:
             self.gl.free()
@@ -185,11 +199,11 @@ class FrameRenderer:
         mean: np.ndarray,
         semi_axes: np.ndarray,
         angle: float,
-        label: str = "",
+        text: FrameText | str = "",
     ) -> np.ndarray:
         """The frame of one row: the scene at ``true``, the belief drawn over it (its
-        parts that are not finite are left out), ``label`` in the top left corner. Valid
-        until the next call."""
+        parts that are not finite are left out), then ``text``: a ``FrameText``, or one
+        line for the top left corner. Valid until the next call."""
         estimate = self._estimate(mean) if np.all(np.isfinite(mean)) else None
         self._pose(true)
         mujoco.mj_forward(self.model, self.data)
@@ -208,17 +222,21 @@ class FrameRenderer:
             if np.all(np.isfinite(semi_axes)) and math.isfinite(angle):
                 self._draw_ellipse(mean[PX], mean[PY], semi_axes, angle)
         mujoco.mjr_render(self.viewport, self.scene, self.context)
-        if label:
-            mujoco.mjr_overlay(
-                mujoco.mjtFont.mjFONT_NORMAL,
-                mujoco.mjtGridPos.mjGRID_TOPLEFT,
-                self.viewport,
-                label,
-                "",
-                self.context,
-            )
+        if isinstance(text, str):
+            text = FrameText(header=((text, ""),) if text else (), table=())
+        self._write(mujoco.mjtGridPos.mjGRID_TOPLEFT, text.header)
+        self._write(mujoco.mjtGridPos.mjGRID_BOTTOMLEFT, text.table)
         mujoco.mjr_readPixels(self.pixels, None, self.viewport, self.context)
         return self.pixels
+
+    def _write(self, corner: int, lines: Lines) -> None:
+        """Draw ``lines`` in a corner of the frame: titles in a grey column and values in a
+        white one beside it; with no values (a one-line label) mjr_overlay draws the
+        titles alone, in white."""
+        if lines:
+            titles, values = ("\n".join(column) for column in zip(*lines, strict=True))
+            font = mujoco.mjtFont.mjFONT_NORMAL
+            mujoco.mjr_overlay(font, corner, self.viewport, titles, values, self.context)
 
     def _box_top(self) -> float:
         """The height of the ghost's highest point (the box only moves in the plane)."""

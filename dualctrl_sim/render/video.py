@@ -1,8 +1,16 @@
 """Videos of episodes: what a video is made from (an episode's arrays, in memory or saved),
-and the renderer that draws every frame and encodes it into an mp4, written atomically."""
+and the renderer that draws every frame with its overlay text and encodes it into an mp4,
+written atomically.
+
+A saved episode is its folder's ``arrays.npz`` and ``summary.json``: the video needs the
+true hyperstate and the belief; the rewards (``reward`` in ``arrays.npz``) and the
+planner's name (``planner`` in ``summary.json``) are shown when present, so an episode saved
+without them still renders, with the planner shown as "?" and no reward lines.
+"""
 
 from __future__ import annotations
 
+import json
 import os
 import tempfile
 import zipfile
@@ -18,6 +26,7 @@ from dualctrl_sim.render.base import RenderError, RenderOptions, one_line
 from dualctrl_sim.render.draw import FrameRenderer, ellipse_axes, prepare_scene
 from dualctrl_sim.render.encode import Encoder
 from dualctrl_sim.render.gl import gl_backend
+from dualctrl_sim.render.overlay import FrameText, header_lines, table_lines
 from dualctrl_sim.results import publish
 from dualctrl_sim.scenario import ConfigError
 
@@ -26,7 +35,9 @@ REPLAY_ARRAYS = ("true_hyperstate", "belief_mean", "belief_cov")
 
 class Replay(Protocol):
     """What a video needs of an episode (an ``EpisodeResult`` or a ``SavedEpisode``):
-    ``steps + 1`` rows of the true hyperstate, the belief mean and the belief covariance."""
+    ``steps + 1`` rows of the true hyperstate, the belief mean and the belief covariance,
+    and what its overlay shows when known (None if not): the ``steps`` rewards and the
+    planner's name."""
 
     @property
     def true_hyperstate(self) -> np.ndarray: ...
@@ -37,45 +48,70 @@ class Replay(Protocol):
     @property
     def belief_cov(self) -> np.ndarray: ...
 
+    @property
+    def reward(self) -> np.ndarray | None: ...
+
+    @property
+    def planner(self) -> str | None: ...
+
 
 @dataclass(frozen=True)
 class SavedEpisode:
-    """The arrays of a saved episode that a video needs (see ``load_episode_arrays``)."""
+    """What a video needs of a saved episode (see ``load_episode_arrays``)."""
 
     true_hyperstate: np.ndarray
     belief_mean: np.ndarray
     belief_cov: np.ndarray
+    reward: np.ndarray | None = None
+    planner: str | None = None
 
 
 def load_episode_arrays(path: str | Path) -> SavedEpisode:
     """Read back what ``render_episode`` needs of an episode saved by
-    ``EpisodeResult.save``: ``path`` is its folder or the ``arrays.npz`` in it."""
+    ``EpisodeResult.save``: ``path`` is its folder or the ``arrays.npz`` in it; the
+    rewards and the planner's name are None where the episode lacks them."""
     path = Path(path)
     file = path / "arrays.npz" if path.is_dir() else path
     if not file.is_file():
         raise ConfigError(f"{file}: no such file (expected the folder of a saved episode)")
     try:
         with np.load(file, allow_pickle=False) as arrays:
-            found = {name: arrays[name] for name in REPLAY_ARRAYS if name in arrays}
+            found = {name: arrays[name] for name in (*REPLAY_ARRAYS, "reward") if name in arrays}
     except (AttributeError, OSError, ValueError, zipfile.BadZipFile) as exc:
         # AttributeError: a plain .npy (an array, not an archive, has no context manager)
         raise ConfigError(f"{file}: not a saved episode ({one_line(exc)})") from None
     missing = [name for name in REPLAY_ARRAYS if name not in found]
     if missing:
         raise ConfigError(f"{file}: not a saved episode (no array {missing[0]!r})")
-    episode = SavedEpisode(**found)
+    episode = SavedEpisode(**found, planner=_planner_name(file.parent / "summary.json"))
     check_replay(episode)
     return episode
 
 
+def _planner_name(summary: Path) -> str | None:
+    """The planner's name in a saved episode's summary; None without the file or the
+    name, ConfigError if the file is not JSON."""
+    try:
+        data = json.loads(summary.read_bytes())
+    except FileNotFoundError:
+        return None
+    except (OSError, ValueError) as exc:
+        raise ConfigError(f"{summary}: not a saved episode's summary ({one_line(exc)})") from None
+    name = data.get("planner") if isinstance(data, dict) else None
+    return name if isinstance(name, str) else None
+
+
 def check_replay(replay: Replay) -> None:
-    """ConfigError unless the arrays of ``replay`` have consistent shapes, at least one
-    row, and a finite true hyperstate."""
-    true, mean, cov = (np.asarray(getattr(replay, name)) for name in REPLAY_ARRAYS)
+    """ConfigError unless the arrays of ``replay`` have consistent shapes (one reward per
+    step, if any), at least one row, and a finite true hyperstate."""
+    arrays = {name: np.asarray(getattr(replay, name)) for name in REPLAY_ARRAYS}
+    true = arrays["true_hyperstate"]
     n = len(true)
     expected = {"true_hyperstate": (n, N_HYPER), "belief_mean": (n, N_HYPER)}
     expected["belief_cov"] = (n, N_HYPER, N_HYPER)
-    for name, array in zip(REPLAY_ARRAYS, (true, mean, cov), strict=True):
+    if replay.reward is not None:
+        arrays["reward"], expected["reward"] = np.asarray(replay.reward), (n - 1,)
+    for name, array in arrays.items():
         if n < 1 or array.shape != expected[name]:
             raise ConfigError(
                 f"episode {name}: expected shape {expected[name]} with at least one row, "
@@ -139,13 +175,27 @@ def render_episode(result: Replay, path: str | Path, options: RenderOptions | No
         return renderer.write(result, path)
 
 
-def frame_rows(replay: Replay) -> Iterator[tuple[np.ndarray, np.ndarray, np.ndarray, float, str]]:
-    """(true hyperstate, belief mean, ellipse semi-axes, ellipse angle, label) of every
-    frame, ready for ``FrameRenderer.draw``."""
-    n = len(replay.true_hyperstate)
-    labels = [f"step {k}/{n - 1}" for k in range(n)]
-    ellipses = ellipse_axes(np.asarray(replay.belief_cov))
-    return zip(replay.true_hyperstate, replay.belief_mean, *ellipses, labels, strict=True)
+def frame_rows(
+    replay: Replay,
+) -> Iterator[tuple[np.ndarray, np.ndarray, np.ndarray, float, FrameText]]:
+    """(true hyperstate, belief mean, ellipse semi-axes, ellipse angle, overlay text) of
+    every frame, ready for ``FrameRenderer.draw``."""
+    true, mean, cov = (np.asarray(getattr(replay, name)) for name in REPLAY_ARRAYS)
+    steps = len(true) - 1
+    if replay.reward is None:
+        rewards = cumulative = [None] * (steps + 1)
+    else:
+        reward = np.asarray(replay.reward, dtype=float)
+        rewards = [None, *reward.tolist()]  # frame 0 is before any step
+        cumulative = [0.0, *np.cumsum(reward).tolist()]
+    texts = [
+        FrameText(
+            header_lines(replay.planner, k, steps, rewards[k], cumulative[k]),
+            table_lines(true[k], mean[k], cov[k]),
+        )
+        for k in range(steps + 1)
+    ]
+    return zip(true, mean, *ellipse_axes(cov), texts, strict=True)
 
 
 def film(renderer: FrameRenderer, encoder: Encoder, replay: Replay) -> None:
