@@ -28,7 +28,7 @@ from dualctrl_sim import compile_notice, interrupts
 from dualctrl_sim.domains import Choice
 from dualctrl_sim.episode_log import PlannerFault
 from dualctrl_sim.experiments import commands as experiment_commands
-from dualctrl_sim.experiments import estimators_cli, tune_cli
+from dualctrl_sim.experiments import estimators_cli, score_cli, tune_cli
 from dualctrl_sim.model import REWARD_PRESETS
 from dualctrl_sim.paths import check_output_file, check_output_folder, path_argument
 from dualctrl_sim.scenario import (
@@ -160,6 +160,7 @@ def build_parser() -> argparse.ArgumentParser:
     experiment_commands.add_parsers(sub)
     tune_cli.add_parser(sub)
     estimators_cli.add_parser(sub)
+    score_cli.add_parser(sub)
 
     bench = sub.add_parser("bench", help="micro-benchmarks of the UKF, MPC and model")
     bench.add_argument(
@@ -509,6 +510,7 @@ def main(argv: list[str] | None = None) -> int:
             "report": experiment_commands.report_command,
             "tune": tune_cli.tune_command,
             "estimators": estimators_cli.estimators_command,
+            "score": score_cli.score_command,
         }
         code = commands[args.command](args)
     except ConfigError as exc:

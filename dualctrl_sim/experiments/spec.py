@@ -166,7 +166,7 @@ def episode_seed(sweep_seed: int, condition: str, trial: int) -> int:
 
 def load_spec(path: str | Path) -> SweepSpec:
     """Read and validate a sweep spec; every error is one ConfigError line naming the file."""
-    return load_spec_file(path, "sweep spec", _parse)
+    return load_spec_file(path, "sweep spec", parse_sweep)
 
 
 def load_spec_file(
@@ -189,7 +189,8 @@ def check_tables(data: dict[str, Any], tables: set[str]) -> None:
         raise ConfigError(f"unknown table or key {unknown[0]!r} (expected {sorted(tables)})")
 
 
-def _parse(data: dict[str, Any], path: Path) -> SweepSpec:
+def parse_sweep(data: dict[str, Any], path: Path) -> SweepSpec:
+    """A validated SweepSpec from the tables of a spec file at ``path``."""
     check_tables(data, TABLES)
     sweep = read_table(data, "sweep")
     extra = sorted(set(sweep) - SWEEP_KEYS)

@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 from tqdm import tqdm
 
 from dualctrl_sim.experiments.executors import run_tasks
-from dualctrl_sim.experiments.spec import SweepSpec
+from dualctrl_sim.experiments.spec import EpisodeTask, SweepSpec
 from dualctrl_sim.experiments.store import ResultsStore
 
 
@@ -34,10 +34,12 @@ def run_sweep(
     backend: str = "local",
     address: str | None = None,
     progress: bool = True,
+    only: Callable[[EpisodeTask], bool] | None = None,
 ) -> SweepOutcome:
-    """Run every episode of ``spec`` missing from ``store``, storing each as it finishes."""
+    """Run every episode of ``spec`` missing from ``store`` (of those ``only`` keeps, if
+    given), storing each as it finishes."""
     store.register(spec)
-    tasks = spec.tasks()
+    tasks = [t for t in spec.tasks() if only is None or only(t)]
     done = store.done(spec.spec_hash)
     # Trial by trial across the conditions, so that a sweep stopped early holds every
     # condition at nearly the same number of trials (the order changes no result).
