@@ -6,13 +6,14 @@ A listener on numba's ``numba:compile`` event hears every compilation that the d
 could not answer (a cache hit raises no event), so the notice appears exactly when a command
 compiles: once per process, a line saying what happens and how long it takes, then the name
 of each kernel as its compilation starts (a kernel that compiles the kernels it calls is
-one). The tree search is built from first-class functions that numba cannot cache, so its
-kernels compile in every process.
+one), and every few seconds that a long one is still compiling. The tree search is built
+from first-class functions that numba cannot cache, so its kernels compile in every process.
 """
 
 from __future__ import annotations
 
 import sys
+import threading
 import time
 from collections.abc import Callable
 
@@ -21,6 +22,7 @@ from tqdm import tqdm
 
 # Measured from an empty cache on 2 cores (README, "first run"): the filter, the model and
 # the MPC's simplex take about a minute; a tree planner's search 10-20 s more.
+HEARTBEAT_S = 5.0  # the longest the notices are silent while one kernel compiles
 FIRST_NOTICE = (
     "numba is compiling the kernels this command needs (a first run from an empty cache "
     "takes about 1-2 minutes on 2 cores; the kernels are cached for later runs, except the "
@@ -35,14 +37,22 @@ def say_on_stderr(message: str) -> None:
 
 class CompileNotice(event.Listener):
     """Hands ``say`` the first notice at the first compilation, then one line per kernel
-    that starts compiling (``prefix`` before each, e.g. which worker compiles)."""
+    that starts compiling (``prefix`` before each, e.g. which worker compiles), and, while
+    one kernel compiles for long, a line every ``heartbeat_s`` that it still does (from a
+    thread of its own: a progress bar in the compiling process is frozen meanwhile)."""
 
-    def __init__(self, say: Callable[[str], None], prefix: str = "") -> None:
+    def __init__(
+        self, say: Callable[[str], None], prefix: str = "", heartbeat_s: float = HEARTBEAT_S
+    ) -> None:
         self._say = say
         self._prefix = prefix
+        self._heartbeat_s = heartbeat_s
         self._depth = 0
         self._kernels = 0
         self._started = 0.0
+        self._current: tuple[str, float] | None = None  # the kernel compiling, since when
+        self._changed = threading.Event()
+        self._watcher: threading.Thread | None = None
 
     def on_start(self, event: event.Event) -> None:
         """A compilation starts: name it, unless a kernel being compiled asked for it."""
@@ -50,10 +60,14 @@ class CompileNotice(event.Listener):
             if self._kernels == 0:
                 self._say(self._prefix + FIRST_NOTICE)
                 self._started = time.perf_counter()
+                self._watcher = threading.Thread(target=self._watch, daemon=True)
+                self._watcher.start()
             self._kernels += 1
             elapsed = time.perf_counter() - self._started
+            self._current = (_name(event), time.perf_counter())
+            self._changed.set()
             self._say(
-                f"{self._prefix}compiling kernel {self._kernels}: {_name(event)} "
+                f"{self._prefix}compiling kernel {self._kernels}: {self._current[0]} "
                 f"({elapsed:.0f} s so far)"
             )
         self._depth += 1
@@ -61,6 +75,22 @@ class CompileNotice(event.Listener):
     def on_end(self, event: event.Event) -> None:
         """A compilation ends."""
         self._depth -= 1
+        if self._depth == 0:
+            self._current = None
+
+    def _watch(self) -> None:
+        """Say, every ``heartbeat_s`` while the same kernel compiles, that it still does."""
+        while True:
+            self._changed.clear()
+            if self._changed.wait(self._heartbeat_s):
+                continue  # another kernel started: its own line was said
+            current = self._current
+            if current is not None:
+                name, since = current
+                self._say(
+                    f"{self._prefix}still compiling {name} "
+                    f"({time.perf_counter() - since:.0f} s on it)"
+                )
 
 
 def _name(ev: event.Event) -> str:

@@ -5,6 +5,7 @@ answers raises no notice."""
 import subprocess
 import sys
 import textwrap
+import time
 
 from numba import njit
 from numba.core import event
@@ -43,6 +44,22 @@ def test_the_first_compilation_is_announced_then_each_kernel_by_name():
     assert said[1].startswith("worker 1: compiling kernel 1: ")
     assert "doubled" in said[1] and said[2].startswith("worker 1: compiling kernel 2: ")
     assert len(said) == 3
+
+
+def test_a_long_compilation_is_said_to_go_on():
+    @njit
+    def tripled(x):
+        return 3.0 * x
+
+    said = []
+    notice = CompileNotice(said.append, heartbeat_s=0.001)
+    with event.install_listener("numba:compile", notice):
+        tripled(1.0)
+        time.sleep(0.05)  # nothing compiles now: the heartbeat is silent
+    assert any(line.startswith("still compiling ") and "tripled" in line for line in said)
+    count = len(said)
+    time.sleep(0.05)
+    assert len(said) == count
 
 
 def test_a_cold_cache_is_announced_and_a_warm_one_is_silent(tmp_path):

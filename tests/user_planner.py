@@ -1,5 +1,7 @@
 """A user-defined planner loaded by ``--planner user_planner:ConstantPush`` in the CLI tests."""
 
+import time
+
 import numpy as np
 
 
@@ -45,3 +47,20 @@ class ReturnsTwoInputs(ConstantPush):
 
     def act(self, belief, rng):
         return np.zeros(2), {}
+
+
+class OneMillisecond:
+    """Decides in 1 ms (busy-waiting), pushing nowhere: the planner of the scorecard's
+    timing in docs/scorecard.md."""
+
+    def __init__(self, problem):
+        pass
+
+    def act(self, belief, rng):
+        deadline = time.perf_counter() + 1e-3
+        while time.perf_counter() < deadline:
+            pass
+        return np.zeros(3), {}
+
+    def reset(self):
+        pass
