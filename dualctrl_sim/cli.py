@@ -245,13 +245,16 @@ def _scenario_from_args(
     args: argparse.Namespace, defaults: dict[str, Any] | None = None
 ) -> Scenario:
     """The scenario's defaults, then the command's own ``defaults``, then the --config file,
-    then the knobs, then --set, then the options of the fields (each later source wins).
+    then the knobs, then --set, then --reward-preset, then the options of the fields (each
+    later source wins).
     Each source is checked on its own first, so a bad value is an error even where a later
     source overrides it."""
     values: dict[str, Any] = dict(defaults or {})
     sources = [(f"--config {args.config}", load_toml(args.config) if args.config else {})]
     sources.append(("--knob", parse_knobs(args.knob)))
     sources.append(("--set", _parse_sets(getattr(args, "set", []))))
+    if getattr(args, "reward_preset", None) is not None:
+        sources.append(("--reward-preset", {"reward_preset": args.reward_preset}))
     for option, field_name in SCENARIO_OPTIONS.items():
         value = getattr(args, option, None)
         if value is not None:

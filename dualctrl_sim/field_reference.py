@@ -19,13 +19,13 @@ levels are variances per step. `reward_preset = "code" | "paper"` sets the three
 weights at once.
 
 Where several sources set the same field, the later wins: the field's default, then the
-`--config` file, then `--knob`, then `--set`, then the field's own option. Every source is
-checked on its own, so a bad value is an error even where a later source overrides it.
-The noises, the priors and the initial state have physical upper limits (a variance of
-100 per step, a noise multiplier of 100, an initial state or prior mean of 100): a larger
-value cannot mean anything for a box on a floor a few metres wide. An episode whose truth
-or belief still stops being finite ends there with the status `runaway at step k`
-(`dualctrl run` exits with code 3; a sweep stores it as `runaway`).
+`--config` file, then `--knob`, then `--set`, then `--reward-preset`, then the field's own
+option. Every source is checked on its own, so a bad value is an error even where a later
+source overrides it. The noises, the priors and the initial state have physical upper
+limits (a variance of 100 per step, a noise multiplier of 100, an initial state or prior
+mean of 100): a larger value cannot mean anything for a box on a floor a few metres wide.
+An episode whose truth or belief still stops being finite ends there with the status
+`runaway at step k` (`dualctrl run` exits with code 3; a sweep stores it as `runaway`).
 
 | field | default | domain | meaning | option |
 |---|---|---|---|---|

@@ -1,6 +1,8 @@
 """A value a user gives is checked wherever it comes from, even where a later source
 overrides it; the settings' physical limits and the rules between fields."""
 
+import json
+
 import gymnasium
 import pytest
 
@@ -97,3 +99,13 @@ def test_goal_hold_steps_beyond_the_episode_is_refused_but_the_default_adapts():
         build_scenario({"steps": 50, "goal_hold_steps": 60})
     short = build_scenario({"steps": 5})  # the default 10 holds over the whole episode
     assert short.goal_hold_steps == 10 and short.replace(seed=1).steps == 5
+
+
+def test_the_reward_preset_option_overrides_the_config_weights(tmp_path, capsys):
+    path = tmp_path / "weights.toml"
+    path.write_text("reward_velocity = 7.0\n")
+    out = tmp_path / "run"
+    argv = ["run", "--config", path, "--reward-preset", "paper", "--steps", "1", "--quiet"]
+    assert main([*map(str, argv), "--out", str(out)]) == 0
+    weights = json.loads((out / "summary.json").read_text())["scenario"]
+    assert (weights["reward_position"], weights["reward_velocity"]) == (2.5, 50.0)
