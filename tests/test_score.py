@@ -93,6 +93,19 @@ def test_a_user_planner_is_scored_end_to_end(tmp_path):
     assert _score("user_planner:ConstantPush", out, "--trials", "2") == 0  # resumed: no rerun
 
 
+def test_a_trained_model_is_not_scored_where_it_cannot_observe(tmp_path, monkeypatch):
+    pytest.importorskip("stable_baselines3")
+    monkeypatch.chdir(DEFAULT_SUITE.parents[1])  # the model's path is the repository's
+    out = tmp_path / "ppo"
+    assert _score("sb3:docs/results/ppo/ppo.zip", out, "--trials", "2") == 0
+    card = json.loads((out / "scorecard.json").read_text())
+    by_name = {c["condition"]: c for c in card["conditions"]}
+    pose = by_name["pose,noise=1e-2,q=0.02"]
+    assert "observes shape" in pose["not_applicable"] and pose["paired"] == 0
+    assert by_name["paper"]["paired"] == 2 and card["overall"]["conditions"] == 2
+    assert "not scored, the planner does not apply" in (out / "scorecard.md").read_text()
+
+
 def test_a_changed_default_is_refused_with_what_differs(tmp_path, capsys):
     # The same suite, its base scenario's process noise moved: as if a default had changed.
     source = DEFAULT_SUITE.read_text().replace(

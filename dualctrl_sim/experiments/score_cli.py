@@ -107,9 +107,12 @@ def _score(suite: Any, args: argparse.Namespace, trials: int) -> int:
     read_planners([args.planner], variants=tuple(v for v in suite.spec.variants
                                                  if v.name == args.planner))  # fmt: skip
     spec = suite.for_planner(args.planner, trials)
-    _check_applies(args.planner, spec)
+    skipped = _not_applicable(spec).get(args.planner, {})
+    if len(skipped) == len(spec.conditions):
+        raise ConfigError(f"{args.planner} applies to no condition of the suite: "
+                          + "; ".join(f"{c}: {why}" for c, why in skipped.items()))  # fmt: skip
     start = time.perf_counter()
-    outcome, rows = _run(spec, args)
+    outcome, rows = _run(spec, args, only=lambda task: task.condition not in skipped)
     episodes = [episode_from_row(r) for r in rows if r["planner"] == args.planner]
     decision = {
         c.name: np.concatenate(
@@ -118,7 +121,7 @@ def _score(suite: Any, args: argparse.Namespace, trials: int) -> int:
         )
         for c in spec.conditions
     }
-    card = score(suite, baselines, args.planner, episodes, decision, trials)
+    card = score(suite, baselines, args.planner, episodes, decision, trials, skipped)
     paths = write_scorecard(card, args.out)
     if not args.quiet:
         o = card.overall
@@ -131,15 +134,19 @@ def _score(suite: Any, args: argparse.Namespace, trials: int) -> int:
     return _failures(outcome)
 
 
-def _check_applies(planner: str, spec: Any) -> None:
-    """ConfigError now if ``planner`` cannot be built for a condition of ``spec``."""
+def _not_applicable(spec: Any) -> dict[str, dict[str, str]]:
+    """Planner -> condition -> why, for each planner of ``spec`` that cannot be built for a
+    condition (e.g. a trained model that observes channels the condition does not measure)."""
     from dualctrl_sim.policies import build_policy
 
-    for task in spec.tasks()[: len(spec.conditions) * spec.trials : spec.trials]:
-        try:
-            build_policy(task.policy, task.scenario)
-        except ConfigError as exc:
-            raise ConfigError(f"condition {task.condition!r}: {exc}") from None
+    out: dict[str, dict[str, str]] = {}
+    for task in spec.tasks():
+        if task.trial == 0:
+            try:
+                build_policy(task.policy, task.scenario)
+            except ConfigError as exc:
+                out.setdefault(task.planner, {})[task.condition] = str(exc)
+    return out
 
 
 def _run(spec: Any, args: argparse.Namespace, only: Any = None) -> tuple[Any, list[dict]]:
@@ -171,16 +178,9 @@ def _failures(outcome: Any) -> int:
 def _rebuild(suite: Any, args: argparse.Namespace) -> int:
     """Run every baseline (where it applies) and rewrite the committed baselines."""
     from dualctrl_sim.experiments.baselines import episode_from_row, write_baselines
-    from dualctrl_sim.policies import build_policy
 
     spec = suite.spec
-    not_applicable: dict[str, dict[str, str]] = {}
-    for task in spec.tasks():
-        if task.trial == 0:
-            try:
-                build_policy(task.policy, task.scenario)
-            except ConfigError as exc:
-                not_applicable.setdefault(task.planner, {})[task.condition] = str(exc)
+    not_applicable = _not_applicable(spec)
 
     def applies(task: Any) -> bool:
         return task.condition not in not_applicable.get(task.planner, {})

@@ -46,6 +46,7 @@ class ConditionScore:
     decision_ms_p95: float
     unfinished: int  # episodes stored unstable or runaway
     missing: int  # planned episodes not stored (failed with an error, or not applicable)
+    not_applicable: str = ""  # why the planner does not run in this condition, if it doesn't
 
 
 @dataclass(frozen=True)
@@ -125,9 +126,12 @@ def score(
     episodes: list[Episode],
     decision_ms: dict[str, np.ndarray],
     trials: int,
+    not_applicable: dict[str, str] | None = None,
 ) -> Scorecard:
     """The scorecard of ``planner`` from its ``episodes`` on the suite's first ``trials``
-    trials (``decision_ms``: every step's decision time, per condition)."""
+    trials (``decision_ms``: every step's decision time, per condition; ``not_applicable``:
+    the conditions it cannot run in, with why)."""
+    not_applicable = not_applicable or {}
     rng = np.random.default_rng(BOOTSTRAP_SEED)
     kept = [e for e in baselines.episodes if e.trial < trials]
     rows, pairs = [], {}
@@ -146,6 +150,7 @@ def score(
                 float(np.median(times)) if times.size else math.nan,
                 float(np.percentile(times, 95)) if times.size else math.nan,
                 sum(e.status != "ok" for e in own), trials - len(own),
+                not_applicable.get(condition, ""),
             )
         )  # fmt: skip
     return Scorecard(
@@ -261,6 +266,12 @@ def markdown(card: Scorecard, figure: str) -> str:
                 for c in card.conditions
             ],
         ),
+        "",
+        *[
+            f"- `{c.condition}`: not scored, the planner does not apply ({c.not_applicable})"
+            for c in card.conditions
+            if c.not_applicable
+        ],
         "",
         f"![normalized score per condition]({figure})",
         "",
