@@ -268,11 +268,10 @@ def markdown(card: Scorecard, figure: str) -> str:
         ),
         "",
         *[
-            f"- `{c.condition}`: not scored, the planner does not apply ({c.not_applicable})"
+            f"- `{c.condition}`: not scored, the planner does not apply ({c.not_applicable})\n"
             for c in card.conditions
             if c.not_applicable
         ],
-        "",
         f"![normalized score per condition]({figure})",
         "",
         "## The baselines, scored the same way",
