@@ -77,10 +77,12 @@ def write_recording(
         )
         rec.save(tmp)
         trees = _tree_statistics(result)
-        _log_world(rec, result, options)
-        _log_series(rec, result)
-        if trees:
-            _log_tree(rec, result, trees, options)
+        # Rerun stores float32: a value beyond its range (a runaway's last steps) is inf.
+        with np.errstate(over="ignore"):
+            _log_world(rec, result, options)
+            _log_series(rec, result)
+            if trees:
+                _log_tree(rec, result, trees, options)
         path_xy = result.true_hyperstate[:, [PX, PY]]
         rec.send_blueprint(default_blueprint(has_tree=bool(trees), path_xy=path_xy))
         rec.disconnect()

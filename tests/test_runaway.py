@@ -28,13 +28,16 @@ EXPLOSIVE = {
 SETS = [item for name, value in EXPLOSIVE.items() for item in ("--set", f"{name}={value}")]
 
 
-def test_a_runaway_run_writes_its_steps_and_exits_3(tmp_path, capsys):
-    out = tmp_path / "run"
-    code = main(["run", "--seed", "5", *SETS, "--out", str(out)])
+def test_a_runaway_run_writes_its_steps_and_exits_3(tmp_path, capsys, recwarn):
+    out, rrd = tmp_path / "run", tmp_path / "run.rrd"
+    code = main(["run", "--seed", "5", *SETS, "--out", str(out), "--rrd", str(rrd)])
     assert code == EXIT_RUNAWAY
     captured = capsys.readouterr()
     assert "total reward          none (runaway at step 37" in captured.out
     assert captured.err.strip().splitlines()[-1].startswith("error: runaway at step 37: ")
+    # the overflow on the way (the truth's, the recording's float32) is the status, not noise
+    assert not [w for w in recwarn if issubclass(w.category, RuntimeWarning)]
+    assert rrd.stat().st_size > 0
     summary = json.loads((out / "summary.json").read_text())
     assert summary["status"].startswith("runaway at step 37: ")
     assert summary["total_reward"] is None and summary["steps_run"] == 37
