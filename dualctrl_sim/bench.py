@@ -1,8 +1,9 @@
 """Benchmarks of the hot paths (`dualctrl bench`): UKF fast path vs filterpy, the other
 estimators' steps (iterated UKF, EKF, particle filter), the MPC solve
 (OSQP and the compiled simplex), f/h evaluations, whole MCTS and QMDP decisions at the
-paper's settings, a MuJoCo control step and video rendering. Medians of many repetitions,
-after a warm-up, on one core."""
+paper's settings, a MuJoCo control step, video rendering, and what compiling costs
+(``bench_compile``). Medians of many repetitions, after a warm-up, on one core; each figure
+with a target is judged against it (``TARGETS``)."""
 
 from __future__ import annotations
 
@@ -15,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from dualctrl_sim.bench_compile import compile_benchmarks
 from dualctrl_sim.model import (
     REWARD_PRESETS,
     f_compiled,
@@ -25,6 +27,35 @@ from dualctrl_sim.model import (
 from dualctrl_sim.scenario import ConfigError, Scenario, build_scenario
 from planners.base import GaussianBelief, LinearL1Model
 from planners.mpc import LPSolver
+
+# What each figure should be (the issues' and the guides' targets): (relation, bound).
+TARGETS: dict[str, tuple[str, float]] = {
+    "mcts_decision_ms": ("<=", 50.0),
+    "qmdp_decision_ms": ("<=", 20.0),
+    "mcts_mpcleaf_decision_ms": ("<=", 100.0),
+    "rollout_decision_ms": ("<=", 50.0),
+    "mcts_search_peak_mb": ("<=", 50.0),
+    "mcts_warm_first_decision_s": ("<=", 1.0),
+    "cold_compile_s": ("<=", 60.0),
+    "mujoco_step_ms": ("<=", 1.0),
+    "render_fps": (">=", 15.0),
+    "mpc_solve_us": ("<=", 50.0),
+    "ukf_fast_us": ("<=", 5.0),
+    "ukf_speedup": (">=", 50.0),
+    "iukf_us": ("<=", 30.0),
+    "ekf_us": ("<=", 5.0),
+    "pf_us": ("<=", 1000.0),
+}
+
+
+def verdict(key: str, value: float) -> tuple[str, str]:
+    """The target of figure ``key`` in words (``<= 5``) and whether ``value`` meets it
+    (``met`` or ``missed``); two empty strings for a figure without a target."""
+    if key not in TARGETS:
+        return "", ""
+    relation, bound = TARGETS[key]
+    met = value <= bound if relation == "<=" else value >= bound
+    return f"{relation} {bound:g}", "met" if met else "missed"
 
 
 def median_us(fn: Callable[[], object], repeats: int, warmup: int = 20) -> float:
@@ -142,9 +173,14 @@ def run_benchmarks(
         "10-30 s)")  # fmt: skip
     trees = tree_benchmarks(scenario, quick)
     say("a MuJoCo control step and video rendering")
+    world = world_benchmarks(scenario, quick)
+    cold = "" if quick else ", and a cold compile of every planner and estimator (1-3 min)"
+    say(f"the first MCTS decision of a new process (the cache warm){cold}")
+    compiling = compile_benchmarks(cold=not quick)
     return (
         trees
-        | world_benchmarks(scenario, quick)
+        | compiling
+        | world
         | mpc
         | model
         | estimators

@@ -162,9 +162,16 @@ def build_parser() -> argparse.ArgumentParser:
     estimators_cli.add_parser(sub)
     score_cli.add_parser(sub)
 
-    bench = sub.add_parser("bench", help="micro-benchmarks of the UKF, MPC and model")
+    bench = sub.add_parser(
+        "bench",
+        help="the hot paths' timings and what compiling costs, each beside its target (met or "
+        "missed)",
+    )
     bench.add_argument(
-        "--json", type=path_argument, help="also write the results as a flat JSON object"
+        "--json",
+        type=path_argument,
+        help="also write the results as a JSON object: the figures by name, and under "
+        "'targets' each judged figure's target and verdict",
     )
     bench.add_argument("--quick", action="store_true", help="fewer repetitions (a smoke check)")
     return parser
@@ -468,7 +475,7 @@ def _print_errors(rows: list[Any], truth: str, samples: int, noise: bool) -> Non
 
 
 def _bench(args: argparse.Namespace) -> None:
-    from dualctrl_sim.bench import run_benchmarks
+    from dualctrl_sim.bench import run_benchmarks, verdict
 
     if args.json is not None:
         check_output_file(args.json, "--json")
@@ -476,12 +483,17 @@ def _bench(args: argparse.Namespace) -> None:
         quick=args.quick, say=lambda what: print(f"bench: {what} ...", file=sys.stderr, flush=True)
     )
     width = max(map(len, results))
+    print(f"{'figure':<{width}}  {'value':>10}  {'target':>8}  verdict")
+    judged = {key: verdict(key, value) for key, value in results.items()}
     for key, value in results.items():
-        print(f"{key:<{width}}  {value:10.2f}")
+        target, met = judged[key]
+        print(f"{key:<{width}}  {value:10.2f}  {target:>8}  {met}".rstrip())
     if args.json:
         from dualctrl_sim.results import write_atomic
 
-        write_atomic(args.json, lambda fh: fh.write(json.dumps(results, indent=2).encode()))
+        targets = {k: {"target": t, "verdict": m} for k, (t, m) in judged.items() if t}
+        payload = json.dumps(results | {"targets": targets}, indent=2).encode()
+        write_atomic(args.json, lambda fh: fh.write(payload))
 
 
 def _load_mujoco() -> None:

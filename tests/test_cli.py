@@ -6,6 +6,8 @@ import numpy as np
 import pytest
 from cli_helpers import dualctrl
 
+from dualctrl_sim.bench import TARGETS, verdict
+
 
 def test_run_writes_summary_and_arrays(tmp_path):
     out = tmp_path / "run"
@@ -81,7 +83,7 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path, toml, args, message):
     assert not out.exists()
 
 
-@pytest.mark.slow  # 48 s: the whole bench, each tree planner compiled in its process
+@pytest.mark.slow  # 95 s: the whole bench, each tree planner compiled in its process
 def test_bench_json(tmp_path):
     out = tmp_path / "bench.json"
     p = dualctrl("bench", "--quick", "--json", out)
@@ -96,3 +98,20 @@ def test_bench_json(tmp_path):
     # Both MPC solvers; the baselines' default, the simplex, is mpc_solve_us.
     assert data["mpc_solve_us"] == data["mpc_simplex_us"]
     assert data["mpc_simplex_fallbacks"] == 0
+    # What compiling costs, in a new process (the cold compile is left out of --quick).
+    assert data["mcts_warm_first_decision_s"] > 0 and "cold_compile_s" not in data
+    # Every figure with a target is judged, in the JSON and in the printed table.
+    assert data["targets"]["ukf_fast_us"]["target"] == "<= 5"
+    for key, judged in data["targets"].items():
+        assert judged["verdict"] == verdict(key, data[key])[1] in ("met", "missed")
+        row = next(line for line in p.stdout.splitlines() if line.startswith(key + " "))
+        assert row.split()[-2:] == [judged["target"].split()[1], judged["verdict"]]
+
+
+def test_each_bench_figure_is_judged_against_its_target():
+    assert verdict("ukf_fast_us", 5.0) == ("<= 5", "met")
+    assert verdict("ukf_fast_us", 5.01) == ("<= 5", "missed")
+    assert verdict("render_fps", 15.0) == (">= 15", "met")
+    assert verdict("render_fps", 14.9) == (">= 15", "missed")
+    assert verdict("f_compiled_us", 1.0) == ("", "")  # no target
+    assert {"cold_compile_s", "mcts_warm_first_decision_s", "qmdp_decision_ms"} <= set(TARGETS)
