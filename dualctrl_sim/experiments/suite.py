@@ -10,9 +10,9 @@ and ``[[conditions]]`` as in any spec.
 
 A condition's fingerprint hashes every resolved scenario field of its first trial (not only
 those that differ from the defaults, so that a changed default is seen) and the first
-draws of that trial's world: the initial hyperstate, the filter's initial belief and the
-world's state and observation after one step at zero input. A change to the model, the
-worlds, the seeding or a default changes it.
+draws of that trial's world, to ten significant digits: the initial hyperstate, the
+filter's initial belief and the world's state and observation after one step at zero
+input. A change to the model, the worlds, the seeding or a default changes it.
 """
 
 from __future__ import annotations
@@ -40,6 +40,7 @@ from dualctrl_sim.results import strict_json
 from dualctrl_sim.scenario import ConfigError, Scenario
 
 OUTSIDE_PREFIXES = ("sb3:",)
+DRAW_DIGITS = 10  # significant digits of the first draws that a fingerprint hashes
 SUITE_KEYS = {"version", "name", "description", "seed", "trials", "baselines", "baseline_table"}
 # The repository's suite, for a checkout or an editable install (a wheel ships no configs/).
 DEFAULT_SUITE = Path(__file__).resolve().parents[2] / "configs" / "suite.toml"
@@ -129,10 +130,13 @@ def first_draws(scenario: Scenario) -> str:
     world = make_truth(scenario)
     world.reset(rngs["truth"], initial)
     observation = world.step(np.zeros(N_INPUT))
-    digest = hashlib.sha256()
-    for array in (initial, belief.mean, belief.cov, world.state(), observation):
-        digest.update(np.ascontiguousarray(array, dtype="<f8").tobytes())
-    return digest.hexdigest()[:16]
+    values = np.concatenate(
+        [np.ravel(a) for a in (initial, belief.mean, belief.cov, world.state(), observation)]
+    )
+    # Ten significant digits: a changed model or world moves these far more, while another
+    # processor's last bits (an FMA, MuJoCo's build) must not make the baselines unusable.
+    text = ",".join(f"{v:.{DRAW_DIGITS}g}" for v in values.tolist())
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
 def differences(committed: dict[str, dict[str, Any]], today: dict[str, dict[str, Any]]) -> str:
