@@ -55,17 +55,24 @@ def episode_from_row(row: dict[str, Any]) -> Episode:
     ok = row["status"] == "ok"
     decision = np.asarray(row["decision_ms"]) if ok else np.full(1, np.nan)
     return Episode(
-        condition=row["condition"],
-        planner=row["planner"],
-        trial=int(row["trial"]),
-        seed=int(row["seed"]),
-        status=row["status"],
+        **_identity(row),
         total_reward=float(row["total_reward"]) if ok else None,
         decision_ms_median=float(np.median(decision)),
         decision_ms_p95=float(np.percentile(decision, 95)),
         success=bool(row["success"]) if ok else False,
         wall_s=float(row["wall_s"]),
     )
+
+
+def _identity(row: dict[str, Any]) -> dict[str, Any]:
+    """Which episode a row (of the store or of the CSV) is, and how it ended."""
+    return {
+        "condition": row["condition"],
+        "planner": row["planner"],
+        "trial": int(row["trial"]),
+        "seed": int(row["seed"]),
+        "status": row["status"],
+    }
 
 
 @dataclass(frozen=True)
@@ -100,11 +107,7 @@ def read_baselines(suite: Suite) -> Baselines:
 def _parse_row(row: dict[str, str]) -> Episode:
     total = row["total_reward"]
     return Episode(
-        condition=row["condition"],
-        planner=row["planner"],
-        trial=int(row["trial"]),
-        seed=int(row["seed"]),
-        status=row["status"],
+        **_identity(row),
         total_reward=float(total) if total else None,
         decision_ms_median=float(row["decision_ms_median"]),
         decision_ms_p95=float(row["decision_ms_p95"]),
