@@ -10,9 +10,11 @@ import time
 from pathlib import Path
 
 import pytest
-from cli_helpers import dualctrl
 
 from dualctrl_sim.cli import main
+from dualctrl_sim.experiments.spec import load_spec
+from dualctrl_sim.experiments.store import ResultsStore
+from dualctrl_sim.experiments.tasks import run_task
 from dualctrl_sim.paths import PROBE_PREFIX, check_output_file, unwritable_ancestor
 from dualctrl_sim.scenario import ConfigError
 
@@ -35,14 +37,17 @@ def _dualctrl(*args, capsys) -> tuple[int, str]:
 
 
 def _store(tmp_path: Path) -> Path:
-    """A results store with one short sweep in it."""
-    spec = tmp_path / "tiny.toml"
-    spec.write_text(
+    """A results store with one short episode in it, made in-process."""
+    spec_path = tmp_path / "tiny.toml"
+    spec_path.write_text(
         '[sweep]\nname = "tiny"\nseed = 1\ntrials = 1\nplanners = ["mpc"]\n[scenario]\nsteps = 3\n'
     )
+    spec = load_spec(spec_path)
     db = tmp_path / "tiny.sqlite"
-    p = dualctrl("sweep", spec, "--db", db, "--workers", "1", "--quiet")
-    assert p.returncode == 0, p.stderr
+    with ResultsStore(db) as store:
+        store.register(spec)
+        for task in spec.tasks():
+            store.add_episode(run_task(task))
     return db
 
 
@@ -75,8 +80,7 @@ def _commands(tmp_path: Path, bad: str) -> dict[str, list]:
 def prepared(tmp_path_factory) -> Path:
     """A folder with a saved episode (for render) and a store (for report)."""
     tmp_path = tmp_path_factory.mktemp("outputs")
-    p = dualctrl("run", "--steps", "2", "--out", tmp_path / "episode", "--quiet")
-    assert p.returncode == 0, p.stderr
+    assert main(["run", "--steps", "2", "--out", str(tmp_path / "episode"), "--quiet"]) == 0
     _store(tmp_path)
     return tmp_path
 

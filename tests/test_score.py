@@ -93,6 +93,7 @@ def test_a_user_planner_is_scored_end_to_end(tmp_path):
     assert _score("user_planner:ConstantPush", out, "--trials", "2") == 0  # resumed: no rerun
 
 
+@pytest.mark.slow  # 16 s, most of it loading torch and the model
 def test_a_trained_model_is_not_scored_where_it_cannot_observe(tmp_path, monkeypatch):
     pytest.importorskip("stable_baselines3")
     monkeypatch.chdir(DEFAULT_SUITE.parents[1])  # the model's path is the repository's

@@ -2,6 +2,7 @@
 ``-shm`` files), after a good report and after a failed one, for a store its writer closed
 and for one left in WAL mode by an older writer."""
 
+import shutil
 import sqlite3
 
 import pytest
@@ -19,13 +20,24 @@ def _beside(db):
     return sorted(p.name for p in db.parent.iterdir() if p.name.startswith(db.name))
 
 
-@pytest.fixture
-def store(tmp_path):
-    spec = tmp_path / "tiny.toml"
+@pytest.fixture(scope="module")
+def written(tmp_path_factory):
+    """A store a sweep wrote and closed."""
+    folder = tmp_path_factory.mktemp("written")
+    spec = folder / "tiny.toml"
     spec.write_text(SPEC)
-    db = tmp_path / "store" / "results.sqlite"
+    db = folder / "results.sqlite"
     with ResultsStore(db) as opened:
         run_sweep(load_spec(spec), opened, workers=1, progress=False)
+    return db
+
+
+@pytest.fixture
+def store(written, tmp_path):
+    """A copy of that store, alone in a folder of its own."""
+    db = tmp_path / "store" / "results.sqlite"
+    db.parent.mkdir()
+    shutil.copy(written, db)
     return db
 
 
