@@ -137,6 +137,7 @@ def test_killed_sweep_resumes_with_nothing_lost_or_repeated(one_worker, tmp_path
     assert _stored(db) == 30
 
 
+@pytest.mark.slow  # 13 s: a local Ray instance starts, and its workers load every kernel
 def test_ray_backend_gives_the_local_results(tmp_path):
     pytest.importorskip("ray")
     spec = tmp_path / "tiny.toml"
