@@ -126,8 +126,11 @@ def _read_only_uri(path: Path) -> str:
     a read-only connection would create and leave behind: where no ``-wal`` file exists no
     writer has it open, and it is opened as immutable instead, which needs neither."""
     uri = f"{path.absolute().as_uri()}?mode=ro"
-    with path.open("rb") as fh:
-        header = fh.read(20)
+    try:
+        with path.open("rb") as fh:
+            header = fh.read(20)
+    except OSError:  # unreadable: SQLite's own open says so, as a usable-store error
+        return uri
     wal_mode = len(header) == 20 and header[18] == 2  # the file format's read version
     if wal_mode and not Path(f"{path}-wal").exists():
         uri += "&immutable=1"
