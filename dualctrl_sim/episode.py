@@ -77,12 +77,12 @@ def _run_episode(
     log = EpisodeLog(scenario, policy.name, episode)
     log.start(world.state(), belief)
     # Overflow on the way to a runaway is reported as the episode's status, not as warnings.
+    u_bound = scenario.u_bound
     with np.errstate(over="ignore", invalid="ignore"):
         for t in range(scenario.steps):
             raise_if_received()  # a Ctrl-C swallowed while a kernel compiled
             _request_tree(policy.planner, t in tree_steps)
             seen = policy.seen(belief, world.state())
-            u_bound = scenario.u_bound
             decision = decide(policy.planner, policy.name, seen, rngs["planner"], t, u_bound)
             observation = world.step(decision.u)
             _show(policy.planner, observation)

@@ -8,7 +8,7 @@ import argparse
 import os
 import sys
 import time
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from dualctrl_sim.experiments.executors import BACKENDS, check_options
 from dualctrl_sim.paths import (
@@ -128,6 +128,12 @@ def _run_spec(spec: SweepSpec, args: argparse.Namespace) -> int:
             f"{outcome.stored} run and stored ({outcome.unstable} unstable or runaway) in "
             f"{time.perf_counter() - start:.1f} s -> {args.db}"
         )
+    return failed_episodes(outcome)
+
+
+def failed_episodes(outcome: Any) -> int:
+    """Say on stderr how many episodes failed (not stored: the same command retries them);
+    the exit code: EXIT_FAILED_EPISODES if any did, else 0."""
     if outcome.failures:
         print(
             f"{len(outcome.failures)} episodes failed and were not stored; "

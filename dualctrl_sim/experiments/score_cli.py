@@ -6,14 +6,13 @@ from __future__ import annotations
 
 import argparse
 import shlex
-import sys
 import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from dualctrl_sim.experiments.commands import EXIT_FAILED_EPISODES, add_executor_options
+from dualctrl_sim.experiments.commands import add_executor_options, failed_episodes
 from dualctrl_sim.experiments.executors import check_options
 from dualctrl_sim.paths import check_input_file, check_output_folder, path_argument
 from dualctrl_sim.scenario import ConfigError
@@ -104,9 +103,8 @@ def _score(suite: Any, args: argparse.Namespace, trials: int) -> int:
 
     baselines = read_baselines(suite)
     check_fingerprints(suite, baselines)  # before any episode runs
-    read_planners([args.planner], variants=tuple(v for v in suite.spec.variants
-                                                 if v.name == args.planner))  # fmt: skip
     spec = suite.for_planner(args.planner, trials)
+    read_planners([args.planner], variants=spec.variants)
     skipped = _not_applicable(spec).get(args.planner, {})
     if len(skipped) == len(spec.conditions):
         raise ConfigError(f"{args.planner} applies to no condition of the suite: "
@@ -131,7 +129,7 @@ def _score(suite: Any, args: argparse.Namespace, trials: int) -> int:
             f"{card.rank}; {outcome.stored} episodes run in {time.perf_counter() - start:.1f} s "
             f"-> {paths['md']}"
         )
-    return _failures(outcome)
+    return failed_episodes(outcome)
 
 
 def _not_applicable(spec: Any) -> dict[str, dict[str, str]]:
@@ -164,17 +162,6 @@ def _run(spec: Any, args: argparse.Namespace, only: Any = None) -> tuple[Any, li
     return outcome, rows
 
 
-def _failures(outcome: Any) -> int:
-    if outcome.failures:
-        print(
-            f"{len(outcome.failures)} episodes failed and were not stored; run the same "
-            "command again to retry them",
-            file=sys.stderr,
-        )
-        return EXIT_FAILED_EPISODES
-    return 0
-
-
 def _rebuild(suite: Any, args: argparse.Namespace) -> int:
     """Run every baseline (where it applies) and rewrite the committed baselines."""
     from dualctrl_sim.experiments.baselines import episode_from_row, write_baselines
@@ -188,7 +175,7 @@ def _rebuild(suite: Any, args: argparse.Namespace) -> int:
     start = time.perf_counter()
     outcome, rows = _run(spec, args, only=applies)
     if outcome.failures:
-        return _failures(outcome)
+        return failed_episodes(outcome)
     command = "dualctrl score --rebuild-baselines " + shlex.join(
         ["--out", str(args.out), "--workers", str(args.workers)]
     )

@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 from matplotlib.figure import Figure
 
-from dualctrl_sim.experiments.baselines import Baselines, Episode
+from dualctrl_sim.experiments.baselines import Baselines, Episode, code_version
 from dualctrl_sim.experiments.report.base import markdown_table, save_png
 from dualctrl_sim.experiments.report.margin import BASELINE, BOOTSTRAP, ORACLE, share_interval
 from dualctrl_sim.experiments.report.robust import iqm
@@ -92,15 +92,25 @@ def _by_trial(episodes: Iterable[Episode], condition: str, planner: str) -> dict
     }
 
 
+def _references(
+    baselines: list[Episode], conditions: list[str]
+) -> dict[str, tuple[dict[int, float], dict[int, float]]]:
+    """Per condition, the oracle's and CE-MPC's totals by trial: what every score is
+    measured against."""
+    return {
+        c: (_by_trial(baselines, c, ORACLE), _by_trial(baselines, c, BASELINE)) for c in conditions
+    }
+
+
 def _paired(
-    rewards: dict[int, float], oracle: dict[int, float], mpc: dict[int, float]
+    rewards: dict[int, float], references: tuple[dict[int, float], dict[int, float]]
 ) -> tuple[np.ndarray, np.ndarray]:
     """The paired differences to CE-MPC and the oracle's margins on the common trials."""
+    oracle, mpc = references
     trials = sorted(rewards.keys() & oracle.keys() & mpc.keys())
     base = np.array([mpc[k] for k in trials])
-    return np.array([rewards[k] for k in trials]) - base, np.array(
-        [oracle[k] for k in trials]
-    ) - base
+    own, best = (np.array([rewards[k] for k in trials]), np.array([oracle[k] for k in trials]))
+    return own - base, best - base
 
 
 def _overall(planner: str, pairs: dict[str, tuple[np.ndarray, np.ndarray]]) -> Overall:
@@ -134,12 +144,12 @@ def score(
     not_applicable = not_applicable or {}
     rng = np.random.default_rng(BOOTSTRAP_SEED)
     kept = [e for e in baselines.episodes if e.trial < trials]
+    conditions = [c.name for c in suite.spec.conditions]
+    references = _references(kept, conditions)
     rows, pairs = [], {}
-    for condition in (c.name for c in suite.spec.conditions):
-        oracle = _by_trial(kept, condition, ORACLE)
-        mpc = _by_trial(kept, condition, BASELINE)
+    for condition in conditions:
         own = [e for e in episodes if e.condition == condition]
-        d, m = _paired(_by_trial(own, condition, planner), oracle, mpc)
+        d, m = _paired(_by_trial(own, condition, planner), references[condition])
         share, low, high = share_interval(d, m, rng) if d.size >= 2 else (math.nan,) * 3
         if d.size >= 2:
             pairs[condition] = (d, m)
@@ -159,33 +169,29 @@ def score(
         suite_version=suite.version,
         trials=trials,
         suite_trials=suite.spec.trials,
-        code_version=_code_version(),
+        code_version=code_version(),
         baselines_code_version=baselines.meta.get("code_version", "unknown"),
         conditions=rows,
         overall=_overall(planner, pairs),
-        baselines=baseline_scores(suite, baselines, trials),
+        baselines=_baseline_scores(suite.spec.planners, kept, references),
     )
 
 
-def baseline_scores(suite: Suite, baselines: Baselines, trials: int) -> list[Overall]:
-    """Every baseline's overall score on the first ``trials`` trials, best first."""
-    kept = [e for e in baselines.episodes if e.trial < trials]
+def _baseline_scores(
+    planners: Iterable[str],
+    kept: list[Episode],
+    references: dict[str, tuple[dict[int, float], dict[int, float]]],
+) -> list[Overall]:
+    """Every baseline's overall score from its ``kept`` episodes, best first."""
     out = []
-    for planner in suite.spec.planners:
+    for planner in planners:
         pairs = {}
-        for condition in (c.name for c in suite.spec.conditions):
-            oracle, mpc = _by_trial(kept, condition, ORACLE), _by_trial(kept, condition, BASELINE)
-            d, m = _paired(_by_trial(kept, condition, planner), oracle, mpc)
+        for condition, reference in references.items():
+            d, m = _paired(_by_trial(kept, condition, planner), reference)
             if d.size >= 2:
                 pairs[condition] = (d, m)
         out.append(_overall(planner, pairs))
     return sorted(out, key=lambda o: -o.iqm if math.isfinite(o.iqm) else math.inf)
-
-
-def _code_version() -> str:
-    from dualctrl_sim.experiments.baselines import code_version
-
-    return code_version()
 
 
 # -- writing ----------------------------------------------------------------------------------

@@ -119,15 +119,19 @@ class SweepSpec:
         text = json.dumps(content, sort_keys=True, default=str)
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
+    def trial_seed(self, condition: Condition, trial: int) -> int:
+        """The scenario seed of one (condition, trial): the condition's name is left out with
+        ``shared_worlds``."""
+        return episode_seed(self.seed, "" if self.shared_worlds else condition.name, trial)
+
     def tasks(self) -> list[EpisodeTask]:
         """Every episode of the sweep, condition by condition, trial by trial."""
         digest = self.spec_hash
         variants = {v.name: v for v in self.variants}
         out = []
         for condition in self.conditions:
-            world = "" if self.shared_worlds else condition.name
             for trial in range(self.trials):
-                seed = episode_seed(self.seed, world, trial)
+                seed = self.trial_seed(condition, trial)
                 scenario = condition.scenario.replace(seed=seed)
                 for planner in self.planners:
                     variant = variants.get(planner)

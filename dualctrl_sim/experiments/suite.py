@@ -29,7 +29,6 @@ import numpy as np
 from dualctrl_sim.experiments.report.margin import BASELINE, ORACLE
 from dualctrl_sim.experiments.spec import (
     SweepSpec,
-    episode_seed,
     load_spec_file,
     parse_sweep,
     read_integer,
@@ -100,8 +99,7 @@ def _parse(data: dict[str, Any], path: Path) -> Suite:
 def trial_scenario(spec: SweepSpec, condition: int, trial: int) -> Scenario:
     """The scenario of one (condition, trial) of ``spec``, its seed included."""
     c = spec.conditions[condition]
-    world = "" if spec.shared_worlds else c.name
-    return c.scenario.replace(seed=episode_seed(spec.seed, world, trial))
+    return c.scenario.replace(seed=spec.trial_seed(c, trial))
 
 
 def fingerprints(spec: SweepSpec) -> dict[str, dict[str, Any]]:
