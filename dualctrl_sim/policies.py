@@ -20,7 +20,7 @@ from planners.actions import (
     mpc_mean_actions,
     uniform_actions,
 )
-from planners.base import GaussianBelief, Planner
+from planners.base import GaussianBelief, Planner, Plugin
 from planners.bounding import bounded_actions
 from planners.l1_simplex import SimplexL1MPC
 from planners.leaf_values import (
@@ -33,7 +33,7 @@ from planners.mcts import mcts_settings
 from planners.mpc import L1MPC, MPCPlanner, MPCSettings
 from planners.qmdp import qmdp_settings
 from planners.rollout import RolloutPlanner
-from planners.tree_search import Plugin, SearchSettings, TreeSearchPlanner
+from planners.tree_search import SearchSettings, TreeSearchPlanner
 
 # What of the true hyperstate an oracle is handed in place of its belief: all of it (the
 # paper's MPC oracle), or the parameters or the physical state alone (the references that

@@ -7,10 +7,9 @@ certainty-equivalent MPC action for a hyperstate sampled from the node's belief.
 is a :class:`~planners.tree_search.Plugin`, and :func:`mixed_actions` combines any two, so
 other proposals (the bounding heuristic) plug in the same way.
 
-The kernels that receive the model are inlined into the compiled search
-(``inline="always"``): numba cannot cache them (they take functions as arguments), and each
-separately compiled layer would optimise again all the code it calls, adding seconds to a
-process's first decision.
+The kernels that call the model's kernels or other plug-ins are templates
+(:mod:`planners.specialise`): written out into the search that uses them and inlined there,
+so that the whole search is one cached kernel.
 """
 
 from __future__ import annotations
@@ -18,8 +17,10 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from planners.base import ModelValues, Plugin, TreeModel
 from planners.l1_simplex import OPTIMAL, model_check, new_workspace, solve_kernel
-from planners.tree_search import Plugin, zero_input
+from planners.specialise import specialise, template
+from planners.tree_search import zero_input
 
 
 @njit(inline="always")
@@ -76,7 +77,7 @@ def sample_belief(mean, cov, rng):
     return mean + psd_cholesky(cov) @ rng.standard_normal(mean.size)
 
 
-@njit(inline="always")
+@template
 def plan_mpc(work, model, state):
     """Plan certainty-equivalent MPC exactly (compiled simplex) on the model's linearisation
     at the hyperstate ``state``: the plan in ``work.inputs`` and ``work.states``; returns
@@ -92,7 +93,7 @@ def plan_mpc(work, model, state):
     return x0, wx, wu, status == OPTIMAL
 
 
-@njit(inline="always")
+@template
 def mpc_action(params, model, mean, cov, rng):
     """MPC's first input on the model's linearisation at a hyperstate sampled from the
     belief (the authors' code's proposal, ``SMPC_2D.jl``); the zero input (clipped to the
@@ -112,7 +113,7 @@ def mpc_actions(states: int, inputs: int, horizon: int) -> Plugin:
     return Plugin(mpc_action, (new_workspace(states, inputs, horizon), np.zeros(2, np.int64)))
 
 
-@njit(inline="always")
+@template
 def mpc_mean_action(params, model, mean, cov, rng):
     """Certainty-equivalent MPC's first input: planned at the belief's mean (as the ``mpc``
     baseline plans); the zero input when the plan fails. ``params[-1]`` counts calls and
@@ -132,10 +133,10 @@ def mpc_mean_actions(states: int, inputs: int, horizon: int) -> Plugin:
     return Plugin(mpc_mean_action, (work, np.zeros(2, np.int64)))
 
 
-@njit(inline="always")
-def mixed_action(params, model, mean, cov, rng):
+@template
+def mixed_action(params, model, mean, cov, rng, *, primary, alternative):
     """The alternative proposal with the given probability, otherwise the primary one."""
-    probability, primary, primary_params, alternative, alternative_params = params
+    probability, primary_params, alternative_params = params
     if rng.random() < probability:
         return alternative(alternative_params, model, mean, cov, rng)
     return primary(primary_params, model, mean, cov, rng)
@@ -146,6 +147,19 @@ def mixed_actions(primary: Plugin, alternative: Plugin, probability: float) -> P
     proposal is ``mixed_actions(uniform_actions(), mpc_actions(6, 3, 12), 0.2)``."""
     if not 0.0 <= probability <= 1.0:
         raise ValueError(f"probability must be in [0, 1], got {probability}")
-    params = (float(probability), primary.kernel, primary.params, alternative.kernel,
-              alternative.params)  # fmt: skip
-    return Plugin(mixed_action, params)
+    params = (float(probability), primary.params, alternative.params)
+    return Plugin(mixed_action, params, (("primary", primary), ("alternative", alternative)))
+
+
+@template
+def _propose(model, params, mean, cov, rng, *, proposal):
+    return proposal(params, model, mean, cov, rng)
+
+
+def propose(
+    plugin: Plugin, model: TreeModel, mean: np.ndarray, cov: np.ndarray, rng: np.random.Generator
+) -> np.ndarray:
+    """The action ``plugin`` proposes at the belief ``N(mean, cov)`` of ``model``, called
+    from Python as a search calls it (to test or inspect a proposal)."""
+    kernel = specialise(_propose, {"proposal": plugin}, model)
+    return kernel(ModelValues.of(model), plugin.params, mean, cov, rng)

@@ -93,6 +93,37 @@ class TreeModel(NamedTuple):
     noise_size: int
 
 
+MODEL_KERNELS = ("generate", "propagate", "is_terminal", "reward", "linearise")
+
+
+class ModelValues(NamedTuple):
+    """A :class:`TreeModel`'s values without its kernels: what compiled searches and
+    plug-ins receive as ``model`` (its kernels are bound by name, see
+    :mod:`planners.specialise`)."""
+
+    data: tuple
+    u_low: np.ndarray
+    u_high: np.ndarray
+    noise_size: int
+
+    @classmethod
+    def of(cls, model: TreeModel) -> ModelValues:
+        """The values of ``model``."""
+        return cls(model.data, model.u_low, model.u_high, model.noise_size)
+
+
+class Plugin(NamedTuple):
+    """A plug-in of a search: a kernel, the parameters handed to it first, and the
+    plug-ins it calls (``parts``: pairs of the kernel's keyword-only argument and the
+    plug-in bound to it; see :mod:`planners.specialise`). ``next_action`` kernels:
+    ``(params, model, mean, cov, rng) -> u``; ``estimate_value`` kernels: ``(params,
+    model, mean, cov, remaining_depth, rng) -> value``."""
+
+    kernel: Callable
+    params: tuple
+    parts: tuple[tuple[str, Plugin], ...] = ()
+
+
 @dataclass(frozen=True)
 class TreeArrays:
     """A whole search tree as plain arrays, one entry per node (belief and action nodes

@@ -27,19 +27,14 @@ bounds of the others lie, and what the noise on the bounded ones is.
 from __future__ import annotations
 
 import math
-import warnings
 
 import numpy as np
 from numba import njit
-from numba.core.errors import NumbaExperimentalFeatureWarning
 from scipy.special import gammaincinv  # not scipy.stats: a second of import time
 
 from planners.actions import psd_cholesky
-from planners.tree_search import Plugin
-
-# Numba types the candidate proposal this plug-in calls as a first-class function, and says
-# so at every compilation; the feature is what the plug-in needs, so the notice is noise.
-warnings.filterwarnings("ignore", "First-class function type", NumbaExperimentalFeatureWarning)
+from planners.base import Plugin
+from planners.specialise import template
 
 PAPER_MAX_ACTIONS = 50  # n_u in the paper
 CODE_SAMPLES = 1000  # n_b: the paper gives none; the authors' code drew 1000
@@ -106,7 +101,7 @@ def _inside(point, lower, upper):
     return np.all(point >= lower) and np.all(point <= upper)
 
 
-@njit(inline="always")
+@template
 def _worst_norm(model, points, filled, mean, root, ball, cov, u, params, rng, stop):
     """The largest norm of the bounded components of the next state over the belief's
     truncated ellipsoid points, each stepped by the model's deterministic step with ``u``;
@@ -134,14 +129,14 @@ def _worst_norm(model, points, filled, mean, root, ball, cov, u, params, rng, st
         i += 1
 
 
-@njit(inline="always")
-def bounded_action(params, model, mean, cov, rng):
+@template
+def bounded_action(params, model, mean, cov, rng, *, candidates):
     """The first of up to ``max_actions`` candidates whose next-state bound
     ``beta_b + beta_w`` is within the desired bound; if none is, the last candidate
     (``fallback`` 0, the paper) or the one of smallest bound (1). A belief with no
     ellipsoid point inside the bounds accepts none. ``params[-1]`` counts calls, accepted
     candidates and exhausted calls."""
-    candidates, candidate_params, check, limit, scale, max_actions, fallback, counts = params
+    candidate_params, check, limit, scale, max_actions, fallback, counts = params
     samples = check[3]
     counts[0] += 1
     root = psd_cholesky(cov) * scale
@@ -210,6 +205,6 @@ def bounded_actions(
     limit = float(bound) - noise_bound(noise_cov, confidence)
     scale = confidence_scale(confidence, lower.size)
     check = (bounded, lower, upper, int(samples))
-    params = (candidates.kernel, candidates.params, check, limit, scale, int(max_actions),
-              FALLBACKS[fallback], np.zeros(3, np.int64))  # fmt: skip
-    return Plugin(bounded_action, params)
+    params = (candidates.params, check, limit, scale, int(max_actions), FALLBACKS[fallback],
+              np.zeros(3, np.int64))  # fmt: skip
+    return Plugin(bounded_action, params, (("candidates", candidates),))

@@ -10,10 +10,9 @@ MPC plan from the leaf belief's mean (:func:`mpc_plan_value`), and a closed-loop
 rollout through the generative model, belief updates included, ended by that plan value
 (:func:`mpc_rollout_value_estimate`).
 
-The kernels that receive the model are inlined into the compiled search
-(``inline="always"``): numba cannot cache them (they take functions as arguments), and each
-separately compiled layer would optimise again all the code it calls, adding seconds to a
-process's first decision.
+The kernels that call the model's kernels or other plug-ins are templates
+(:mod:`planners.specialise`): written out into the search that uses them and inlined there,
+so that the whole search is one cached kernel.
 """
 
 from __future__ import annotations
@@ -22,12 +21,13 @@ import numpy as np
 from numba import njit
 
 from planners.actions import plan_mpc
-from planners.base import TreeModel
+from planners.base import ModelValues, Plugin, TreeModel
 from planners.l1_simplex import new_workspace
-from planners.tree_search import Plugin, zero_input
+from planners.specialise import specialise, template
+from planners.tree_search import zero_input
 
 
-@njit(inline="always")
+@template
 def immediate_value(params, model, mean, cov, remaining, rng):
     """``R(b, 0) / (1 - discount)``."""
     scale, zero = params
@@ -39,11 +39,11 @@ def immediate_reward_value(model: TreeModel, discount: float) -> Plugin:
     return Plugin(immediate_value, (1.0 / (1.0 - discount), zero_input(model.u_low, model.u_high)))
 
 
-@njit(inline="always")
-def rollout_value(params, model, mean, cov, remaining, rng):
+@template
+def rollout_value(params, model, mean, cov, remaining, rng, *, policy):
     """The discounted return of the policy over ``remaining`` steps of the generative
     model, plus the immediate-reward value where the rollout ends (0 at a terminal)."""
-    discount, scale, zero, policy, policy_params = params
+    discount, scale, zero, policy_params = params
     total, weight = 0.0, 1.0
     for _ in range(remaining):
         if model.is_terminal(model.data, mean, cov):
@@ -62,8 +62,8 @@ def rollout_value_estimate(model: TreeModel, policy: Plugin, discount: float) ->
     """Rollouts of ``policy`` (a ``next_action`` plug-in), so a rollout of depth 0 is
     :func:`immediate_reward_value`."""
     zero = zero_input(model.u_low, model.u_high)
-    params = (float(discount), 1.0 / (1.0 - discount), zero, policy.kernel, policy.params)
-    return Plugin(rollout_value, params)
+    params = (float(discount), 1.0 / (1.0 - discount), zero, policy.params)
+    return Plugin(rollout_value, params, (("policy", policy),))
 
 
 @njit(inline="always")
@@ -90,7 +90,7 @@ def _plan_return(work, x0, wx, wu, discount, tail_scale):
     return total - weight * tail_scale * cost
 
 
-@njit(inline="always")
+@template
 def _mpc_value_at(work, model, mean, cov, discount, tail_scale, zero, counts):
     """The MPC plan's discounted return from ``mean`` (0 at a terminal belief); where the
     plan fails, the immediate-reward value, counted in ``counts[1]``."""
@@ -104,7 +104,7 @@ def _mpc_value_at(work, model, mean, cov, discount, tail_scale, zero, counts):
     return tail_scale * model.reward(model.data, mean, cov, zero)
 
 
-@njit(inline="always")
+@template
 def mpc_value(params, model, mean, cov, remaining, rng):
     """The discounted return of the certainty-equivalent MPC plan from the leaf's mean."""
     work, discount, tail_scale, zero, counts = params
@@ -124,7 +124,7 @@ def mpc_plan_value(
     return Plugin(mpc_value, params)
 
 
-@njit(inline="always")
+@template
 def mpc_rollout_value(params, model, mean, cov, remaining, rng):
     """``depth`` closed-loop steps of certainty-equivalent MPC through the generative model
     (each step planned at the current belief's mean, the belief updated), then the MPC
@@ -160,3 +160,22 @@ def mpc_rollout_value_estimate(
               1.0 / (1.0 - discount), zero_input(model.u_low, model.u_high),
               np.zeros(2, np.int64))  # fmt: skip
     return Plugin(mpc_rollout_value, params)
+
+
+@template
+def _value(model, params, mean, cov, remaining, rng, *, estimate):
+    return estimate(params, model, mean, cov, remaining, rng)
+
+
+def leaf_value(
+    plugin: Plugin,
+    model: TreeModel,
+    mean: np.ndarray,
+    cov: np.ndarray,
+    remaining: int,
+    rng: np.random.Generator,
+) -> float:
+    """The value ``plugin`` gives a leaf ``N(mean, cov)`` of ``model`` with ``remaining``
+    levels of depth left, called from Python as a search calls it."""
+    kernel = specialise(_value, {"estimate": plugin}, model)
+    return kernel(ModelValues.of(model), plugin.params, mean, cov, remaining, rng)

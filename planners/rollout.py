@@ -26,10 +26,9 @@ from typing import Any
 
 import numba
 import numpy as np
-from numba import njit
 
-from planners.base import GaussianBelief, TreeModel, TreeStatistics
-from planners.tree_search import Plugin, require_compiled
+from planners.base import GaussianBelief, ModelValues, Plugin, TreeModel, TreeStatistics
+from planners.specialise import require_compiled, require_plugin, specialise, template
 
 
 @dataclass(frozen=True)
@@ -69,9 +68,10 @@ class RolloutSettings:
             raise ValueError(f"confidence: must be non-negative, got {self.confidence}")
 
 
-@njit  # not cached: it takes kernels as arguments (see planners.tree_search)
-def _decide(
-    model, base, base_params, tail, tail_params, mean, cov, settings, rng, candidates, returns,
+@template
+def decide(
+    model, base_params, tail_params, mean, cov, settings, rng, candidates, returns, *, base,
+    tail,
 ):  # fmt: skip
     """Draw the candidates into ``candidates`` and the discounted return of each of their
     rollouts into ``returns`` (candidates x samples)."""
@@ -110,8 +110,9 @@ class RolloutPlanner:
     candidates as the root's actions, ``samples`` visits each), so recordings draw them as
     they draw a tree's root; ``counters`` as in :class:`planners.tree_search.TreeSearchPlanner`.
 
-    The decision kernel is compiled for the model's and plug-ins' kernels at the first
-    decision (a few seconds), in ``compile_time_s``, before that decision's clock starts."""
+    The decision kernel is written out for the model's and plug-ins' kernels and loaded at
+    the first decision (from numba's cache when a process compiled it before; otherwise
+    compiled, a few seconds), in ``compile_time_s``, before that decision's clock starts."""
 
     def __init__(
         self,
@@ -122,8 +123,8 @@ class RolloutPlanner:
     ) -> None:
         for name in ("generate", "is_terminal"):
             require_compiled(f"TreeModel.{name}", getattr(model, name))
-        require_compiled("base policy", base.kernel)
-        require_compiled("tail value", tail.kernel)
+        require_plugin("base policy", base)
+        require_plugin("tail value", tail)
         self.model, self.base, self.tail = model, base, tail
         self.settings = settings or RolloutSettings()
         self.counters: dict[str, Any] = {}
@@ -141,11 +142,12 @@ class RolloutPlanner:
         candidates = np.empty((s.candidates, self.model.u_low.size))
         returns = np.empty((s.candidates, s.samples))
         compiled = (s.candidates, s.uniform, s.perturbation, s.samples, s.horizon, s.discount)
-        arguments = (self.model, self.base.kernel, self.base.params, self.tail.kernel,
-                     self.tail.params, mean, cov, compiled, rng, candidates, returns)  # fmt: skip
-        if self._kernel is None:  # compile before the clock starts
+        arguments = (ModelValues.of(self.model), self.base.params, self.tail.params, mean, cov,
+                     compiled, rng, candidates, returns)  # fmt: skip
+        if self._kernel is None:  # compile (or load) before the clock starts
             start = time.perf_counter()
-            self._kernel = _decide.compile(tuple(numba.typeof(v) for v in arguments))
+            kernel = specialise(decide, {"base": self.base, "tail": self.tail}, self.model)
+            self._kernel = kernel.compile(tuple(numba.typeof(v) for v in arguments))
             self.compile_time_s = time.perf_counter() - start
         start = time.perf_counter()
         self._kernel(*arguments)

@@ -13,10 +13,12 @@ plugging kernels in, as there: ``next_action`` proposes a new action at a belief
 (:mod:`planners.leaf_values`).
 
 The search runs compiled: the problem is a :class:`planners.base.TreeModel` of numba
-kernels, the plug-ins are :class:`Plugin` kernels, and the whole descent and backup of an
-iteration happen in one numba function. The tree lives in preallocated flat arrays (node
-lists as linked lists through sibling indices), grown between chunks of iterations; the
-wall-clock budget is checked between chunks too, as compiled code has no clock.
+kernels, the plug-ins are :class:`planners.base.Plugin` templates, and the whole descent
+and backup of an iteration happen in one numba function, written out for them by
+:mod:`planners.specialise` and cached by numba like every other kernel. The tree lives in
+preallocated flat arrays (node lists as linked lists through sibling indices), grown
+between chunks of iterations; the wall-clock budget is checked between chunks too, as
+compiled code has no clock.
 """
 
 from __future__ import annotations
@@ -30,18 +32,17 @@ from typing import Any, NamedTuple
 import numba
 import numpy as np
 from numba import njit
-from numba.core.registry import CPUDispatcher
 
-from planners.base import GaussianBelief, TreeArrays, TreeModel, TreeStatistics
-
-
-class Plugin(NamedTuple):
-    """A compiled plug-in of the search and its parameters (a tuple handed to it first).
-    ``next_action`` kernels: ``(params, model, mean, cov, rng) -> u``; ``estimate_value``
-    kernels: ``(params, model, mean, cov, remaining_depth, rng) -> value``."""
-
-    kernel: Callable
-    params: tuple
+from planners.base import (
+    MODEL_KERNELS,
+    GaussianBelief,
+    ModelValues,
+    Plugin,
+    TreeArrays,
+    TreeModel,
+    TreeStatistics,
+)
+from planners.specialise import require_compiled, require_plugin, specialise, template
 
 
 def widening_constant(count: float, iterations: int, alpha: float) -> float:
@@ -300,10 +301,10 @@ def _nth_child(tree, a, k):
     return i
 
 
-@njit  # not cached: it takes kernels as arguments (see module docstring)
-def _iterate(
-    model, next_action, action_params, estimate_value, value_params, tree, settings,
-    belief_levels, iterations, rng, path_b, path_a, path_r,
+@template
+def iterate(
+    model, action_params, value_params, tree, settings, belief_levels, iterations, rng,
+    path_b, path_a, path_r, *, next_action, estimate_value,
 ):  # fmt: skip
     """Run ``iterations`` DPW iterations on ``tree`` (MCTS.jl's ``simulate``, with the
     recursion unrolled into a descent that records its path and a backup along it; with
@@ -356,22 +357,16 @@ def _iterate(
             tree.a_q[a] += (q - tree.a_q[a]) / tree.a_n[a]
 
 
-def require_compiled(kind: str, fn: Any) -> None:
-    """TypeError unless ``fn`` is a numba-compiled function (what the compiled search and
-    its plug-ins must be)."""
-    if not isinstance(fn, CPUDispatcher):
-        raise TypeError(f"{kind} must be a numba-compiled function (@numba.njit), got {fn!r}")
-
-
 class TreeSearch:
     """DPW on a :class:`TreeModel` with the given action proposals, leaf values and settings
     (which say how many levels below the root step by belief updates). ``search`` builds a
     fresh tree from a root belief and returns the root action of highest Q with the search's
     statistics.
 
-    The search kernel is compiled for the model's and plug-ins' kernels at the first
-    search (a few seconds; numba cannot cache code that takes functions as arguments), in
-    ``compile_time_s``, before that search's clock and budget start."""
+    The search kernel is written out for the model's and plug-ins' kernels and loaded at
+    the first search (from numba's cache when a process compiled it before; otherwise
+    compiled, a few seconds), in ``compile_time_s``, before that search's clock and budget
+    start."""
 
     def __init__(
         self,
@@ -380,10 +375,10 @@ class TreeSearch:
         estimate_value: Plugin,
         settings: SearchSettings | None = None,
     ) -> None:
-        for name in ("generate", "propagate", "is_terminal", "reward", "linearise"):
+        for name in MODEL_KERNELS:
             require_compiled(f"TreeModel.{name}", getattr(model, name))
-        require_compiled("next_action", next_action.kernel)
-        require_compiled("estimate_value", estimate_value.kernel)
+        require_plugin("next_action", next_action)
+        require_plugin("estimate_value", estimate_value)
         self.model = model
         self.next_action = next_action
         self.estimate_value = estimate_value
@@ -412,19 +407,22 @@ class TreeSearch:
         path_a = np.empty(s.depth, np.int64)
         path_r = np.empty(s.depth)
 
+        values = ModelValues.of(self.model)
+
         def arguments(chunk: int) -> tuple:
             return (
-                self.model, self.next_action.kernel, self.next_action.params,
-                self.estimate_value.kernel, self.estimate_value.params, tree, compiled,
+                values, self.next_action.params, self.estimate_value.params, tree, compiled,
                 self.belief_levels, chunk, rng, path_b, path_a, path_r,
             )  # fmt: skip
 
-        if self._kernel is None:  # compile before the clock starts
+        if self._kernel is None:  # compile (or load) before the clock starts
             compile_start = time.perf_counter()
+            parts = {"next_action": self.next_action, "estimate_value": self.estimate_value}
+            kernel = specialise(iterate, parts, self.model)
             signature = tuple(numba.typeof(v) for v in arguments(1))
             # The compiled entry point, called directly: the dispatcher would type every
             # argument again at each call (~0.3 ms for these nested tuples).
-            self._kernel = _iterate.compile(signature)
+            self._kernel = kernel.compile(signature)
             self.compile_time_s = time.perf_counter() - compile_start
         start = time.perf_counter()
         deadline = start + s.time_budget_ms / 1e3

@@ -14,7 +14,7 @@ from toy_problems import drift_to_zero
 from dualctrl_sim.episode import run_episode
 from dualctrl_sim.policies import build_policy
 from dualctrl_sim.scenario import ConfigError, Scenario
-from planners.actions import uniform_actions
+from planners.actions import propose, uniform_actions
 from planners.bounding import (
     bounded_actions,
     confidence_scale,
@@ -94,8 +94,8 @@ def _drift_proposal(bound: float, lower: float = -np.inf, **options):
 def _proposals(plugin, mean: float, var: float, count: int, seed: int = 0) -> np.ndarray:
     rng = np.random.default_rng(seed)
     mean_v, cov = np.array([mean]), np.eye(1) * var
-    return np.array([plugin.kernel(plugin.params, drift_to_zero(), mean_v, cov, rng)[0]
-                     for _ in range(count)])  # fmt: skip
+    model = drift_to_zero()
+    return np.array([propose(plugin, model, mean_v, cov, rng)[0] for _ in range(count)])
 
 
 def test_accepted_actions_keep_the_next_state_within_the_bound():

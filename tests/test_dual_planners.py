@@ -9,10 +9,11 @@ import pytest
 from scipy.optimize import linprog
 from toy_problems import UnknownGainSign, double_integrator, drift_to_zero, gain_sign_episode
 
-from planners.actions import mpc_mean_actions, uniform_actions
+from planners.actions import mpc_mean_actions, propose, uniform_actions
 from planners.base import GaussianBelief, LinearL1Model
 from planners.leaf_values import (
     immediate_reward_value,
+    leaf_value,
     mpc_plan_value,
     mpc_rollout_value_estimate,
 )
@@ -25,7 +26,7 @@ HORIZON = 8
 
 def _value(plugin, model, mean, remaining=0):
     cov = np.eye(mean.size) * 1e-3
-    return plugin.kernel(plugin.params, model, mean, cov, remaining, np.random.default_rng(0))
+    return leaf_value(plugin, model, mean, cov, remaining, np.random.default_rng(0))
 
 
 def _discounted_return(model, x0, inputs, discount):
@@ -70,7 +71,7 @@ def test_the_mpc_rollout_leaf_is_mpc_steps_then_the_plan_value():
     policy = mpc_mean_actions(2, 1, HORIZON)
     x, expected, weight = x0.copy(), 0.0, 1.0
     for _ in range(2):
-        u = policy.kernel(policy.params, model, x, np.eye(2), np.random.default_rng(0))
+        u = propose(policy, model, x, np.eye(2), np.random.default_rng(0))
         x, _, r = model.generate(model.data, x, np.eye(2), u, np.zeros(1))
         expected += weight * r
         weight *= discount

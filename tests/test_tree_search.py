@@ -12,18 +12,18 @@ from planners.actions import (
     diagonal_actions,
     mixed_actions,
     mpc_actions,
+    propose,
     psd_cholesky,
     uniform_actions,
 )
-from planners.base import GaussianBelief, Planner
-from planners.leaf_values import immediate_reward_value, rollout_value_estimate
+from planners.base import GaussianBelief, Planner, Plugin
+from planners.leaf_values import immediate_reward_value, leaf_value, rollout_value_estimate
 from planners.mcts import mcts_settings
 from planners.mpc import MPCPlanner, MPCSettings
 from planners.qmdp import qmdp_settings
 from planners.tree_search import (
     PAPER_K_ACTION,
     PAPER_K_STATE,
-    Plugin,
     SearchSettings,
     TreeSearch,
     TreeSearchPlanner,
@@ -41,8 +41,11 @@ def toy_planner(kind, model, settings, actions=None):
 
 
 def call(plugin, *args):
-    """Call a plug-in's kernel directly, as the search does."""
-    return plugin.kernel(plugin.params, *args)
+    """Call a plug-in from Python, as the search calls it (a proposal with four
+    arguments, a leaf value with five)."""
+    if len(args) == 4:
+        return propose(plugin, *args)
+    return leaf_value(plugin, *args)
 
 
 def widening_counts(k: float, alpha: float, visits: int, first_always: bool = False) -> int:

@@ -21,8 +21,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from planners.base import GaussianBelief, LinearL1Model, TreeModel
-from planners.tree_search import Plugin
+from planners.base import GaussianBelief, LinearL1Model, Plugin, TreeModel
 
 UNIT_BOX = (np.array([-1.0]), np.array([1.0]))
 
