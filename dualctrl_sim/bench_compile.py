@@ -1,8 +1,14 @@
-"""What compiling costs a user (`dualctrl bench`): the first decision of a tree planner in a
-new process with the compile cache warm (``mcts_warm_first_decision_s``: the tree search is
-built from first-class functions that numba cannot cache, so every process compiles it),
-and the whole cold compile, every planner and estimator from an empty cache
-(``cold_compile_s``). Each is measured in a fresh Python process, as a user meets it."""
+"""Compiling: the whole cache warmed at once (``dualctrl compile``), and what compiling
+costs a user (``dualctrl bench``).
+
+Every kernel is cached on disk (:mod:`dualctrl_sim.compile_cache`; the tree search's and
+the rollout planner's through :mod:`planners.specialise`), so a process compiles only what
+no process compiled before for this source. :func:`warm` compiles every planner and
+estimator of the default scenario in worker processes, in two phases so that no two
+workers compile the same kernel: first the MPC's simplex beside the estimators, then the
+searches that call both. The benchmarks are measured in fresh processes, as a user meets
+them: ``mcts_warm_first_decision_s`` (the first MCTS decision of a new process, the cache
+warm) and ``cold_compile_s`` (:func:`warm` into an empty cache, start to end)."""
 
 from __future__ import annotations
 
@@ -12,45 +18,57 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 
+from dualctrl_sim.compile_cache import warmed_marker
 from dualctrl_sim.scenario import ConfigError, Scenario
 
 PLANNERS = ("mpc", "mpc-oracle", "mcts", "mcts-mpcleaf", "qmdp", "rollout")
 ESTIMATORS = ("ukf", "iukf", "ekf", "pf")
+# What each worker compiles, phase by phase: a phase's groups share no kernel that the
+# phases before it have not compiled.
+PHASES = (
+    (("mpc",), ("ukf", "iukf", "ekf", "belief-mdp")),
+    (("mcts", "qmdp", "mpc-oracle", "pf"), ("mcts-mpcleaf", "rollout")),
+)
 CHILD = (
     "import json, sys; from dualctrl_sim.bench_compile import first_uses; "
-    "print(json.dumps(first_uses(sys.argv[1].split(','), sys.argv[2].split(','))))"
+    "print(json.dumps(first_uses(sys.argv[1].split(','))))"
 )
 
 
-def first_uses(planners: list[str], estimators: list[str]) -> dict[str, float]:
-    """Seconds of each planner's first decision and each estimator's first step in this
-    process (``estimators`` may be empty), at the default scenario's initial belief
-    (``mcts-mpcleaf``: MCTS with the MPC leaf value)."""
+def first_uses(names: list[str]) -> dict[str, dict[str, object]]:
+    """Each named planner's first decision and each estimator's first step in this
+    process, at the default scenario's initial belief (``mcts-mpcleaf``: MCTS with the MPC
+    leaf value; ``belief-mdp``: one step of the tree search's generative model): its
+    seconds and what it returned (the input, or the belief's mean), for checking that a
+    cached kernel computes what a freshly compiled one does."""
     import numpy as np
 
     from dualctrl_sim.episode import episode_streams
     from dualctrl_sim.estimators import make_estimator
     from dualctrl_sim.policies import build_policy
+    from dualctrl_sim.problem import BoxPushProblem
 
     scenario = Scenario(steps=1)
     rngs = episode_streams(scenario.seed, 0)
     initial = scenario.draw_initial_hyperstate(rngs["initial"])
     belief = scenario.initial_belief(initial, rngs["initial"])
-    out = {}
-    for key in [p for p in planners if p]:
-        policy = build_policy(*_planner(key, scenario))
-        seen = policy.seen(belief, initial)
-        t0 = time.perf_counter()
-        policy.planner.act(seen, rngs["planner"])
-        out[key] = time.perf_counter() - t0
     z = np.zeros(len(scenario.channels))
-    for kind in [e for e in estimators if e]:
-        estimator = make_estimator(scenario.replace(estimator=kind))
-        estimator.start(belief, rngs["estimator"])
+    out: dict[str, dict[str, object]] = {}
+    for key in [n for n in names if n]:
         t0 = time.perf_counter()
-        estimator.step(belief, np.zeros(3), z)
-        out[kind] = time.perf_counter() - t0
+        if key in ESTIMATORS:
+            estimator = make_estimator(scenario.replace(estimator=key))
+            estimator.start(belief, rngs["estimator"])
+            result = estimator.step(belief, np.zeros(3), z).belief.mean
+        elif key == "belief-mdp":
+            result = BoxPushProblem(scenario).generate(belief, np.ones(3), rngs["planner"])[0].mean
+        else:
+            policy = build_policy(*_planner(key, scenario))
+            result, _ = policy.planner.act(policy.seen(belief, initial), rngs["planner"])
+        out[key] = {"seconds": time.perf_counter() - t0, "result": np.asarray(result).tolist()}
     return out
 
 
@@ -61,34 +79,57 @@ def _planner(key: str, scenario: Scenario) -> tuple[str, Scenario]:
     return key, scenario
 
 
-def _child(
-    planners: tuple[str, ...], estimators: tuple[str, ...], cache: str | None
-) -> tuple[dict[str, float], float]:
-    """Run ``first_uses`` in a new process (with ``cache`` as its numba cache, if given):
-    its timings and the process's wall time."""
-    env = dict(os.environ)
-    if cache is not None:
-        env["NUMBA_CACHE_DIR"] = cache
-    t0 = time.perf_counter()
+def child_first_uses(
+    names: tuple[str, ...], env: dict[str, str] | None = None
+) -> dict[str, dict[str, object]]:
+    """:func:`first_uses` in a new process (with ``env`` added to its environment)."""
     done = subprocess.run(
-        [sys.executable, "-c", CHILD, ",".join(planners), ",".join(estimators)],
-        capture_output=True, text=True, env=env, timeout=1800,
+        [sys.executable, "-c", CHILD, ",".join(names)],
+        capture_output=True, text=True, env=dict(os.environ) | (env or {}), timeout=1800,
     )  # fmt: skip
-    wall = time.perf_counter() - t0
     if done.returncode != 0:
         tail = (done.stderr.strip().splitlines() or ["no output"])[-1]
-        raise ConfigError(f"bench: the compile benchmark's process failed: {tail}")
-    return json.loads(done.stdout.strip().splitlines()[-1]), wall
+        raise ConfigError(f"compile: a compiling process failed: {tail}")
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def warm(
+    workers: int = 2,
+    say: Callable[[str], object] = lambda message: None,
+    env: dict[str, str] | None = None,
+) -> float:
+    """Compile every planner and estimator of the default scenario into the cache, in
+    ``workers`` processes at a time (1: one process, phase after phase); the seconds it
+    took. ``say`` is told each group as it starts and ends."""
+    if workers < 1:
+        raise ValueError(f"workers must be at least 1, got {workers}")
+    start = time.perf_counter()
+
+    def compile_group(group: tuple[str, ...]) -> None:
+        t0 = time.perf_counter()
+        say(f"compiling {', '.join(group)}")
+        child_first_uses(group, env)
+        say(f"compiled {', '.join(group)} in {time.perf_counter() - t0:.1f} s")
+
+    if workers == 1:
+        compile_group(tuple(name for phase in PHASES for group in phase for name in group))
+    else:
+        with ThreadPoolExecutor(max_workers=workers) as pool:
+            for phase in PHASES:
+                list(pool.map(compile_group, phase))
+    marker = warmed_marker()
+    if marker is not None and not (env or {}).get("NUMBA_CACHE_DIR"):
+        marker.touch()
+    return time.perf_counter() - start
 
 
 def compile_benchmarks(cold: bool = True) -> dict[str, float]:
     """``mcts_warm_first_decision_s`` (the first MCTS decision of a new process, the cache
-    warm) and, with ``cold``, ``cold_compile_s`` (a new process compiling every planner and
-    estimator into an empty cache, start to end)."""
-    warm, _ = _child(("mcts",), (), None)
-    out = {"mcts_warm_first_decision_s": warm["mcts"]}
+    warm) and, with ``cold``, ``cold_compile_s`` (:func:`warm` on two workers into an
+    empty cache, start to end)."""
+    warm_use = child_first_uses(("mcts",))
+    out = {"mcts_warm_first_decision_s": float(warm_use["mcts"]["seconds"])}
     if cold:
         with tempfile.TemporaryDirectory(prefix="dualctrl-cold-cache-") as cache:
-            _, wall = _child(PLANNERS, ESTIMATORS, cache)
-        out["cold_compile_s"] = wall
+            out["cold_compile_s"] = warm(2, env={"NUMBA_CACHE_DIR": cache})
     return out

@@ -174,7 +174,30 @@ def build_parser() -> argparse.ArgumentParser:
         "'targets' each judged figure's target and verdict",
     )
     bench.add_argument("--quick", action="store_true", help="fewer repetitions (a smoke check)")
+
+    compiling = sub.add_parser(
+        "compile",
+        help="compile every planner and estimator into the cache now (later processes load "
+        "them instead of compiling)",
+    )
+    compiling.add_argument(
+        "--workers",
+        type=_positive_int,
+        default=2,
+        help="compiling processes at a time (default 2)",
+    )
     return parser
+
+
+def _positive_int(text: str) -> int:
+    """An integer of at least 1, as an option's value."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be an integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, got {value}")
+    return value
 
 
 def _add_world_options(
@@ -496,6 +519,19 @@ def _bench(args: argparse.Namespace) -> None:
         write_atomic(args.json, lambda fh: fh.write(payload))
 
 
+def _compile(args: argparse.Namespace) -> None:
+    from dualctrl_sim.bench_compile import warm
+    from dualctrl_sim.compile_cache import warmed_marker
+
+    def say(what: str) -> None:
+        print(f"compile: {what}", file=sys.stderr, flush=True)
+
+    seconds = warm(args.workers, say=say)
+    marker = warmed_marker()
+    where = f" in {marker.parent}" if marker is not None else ""
+    print(f"compiled every planner and estimator{where} in {seconds:.1f} s")
+
+
 def _load_mujoco() -> None:
     """Import MuJoCo now, so that a broken GL setting (it reads MUJOCO_GL on import) is one
     line, not a traceback from deep inside a command."""
@@ -520,6 +556,7 @@ def main(argv: list[str] | None = None) -> int:
             "render": _render,
             "model-error": _model_error,
             "bench": _bench,
+            "compile": _compile,
             "sweep": experiment_commands.sweep_command,
             "stress": experiment_commands.stress_command,
             "report": experiment_commands.report_command,

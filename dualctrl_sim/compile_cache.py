@@ -91,3 +91,14 @@ def configure() -> Path | None:
 
     config.CACHE_DIR = str(folder)
     return folder
+
+
+def warmed_marker() -> Path | None:
+    """The file whose presence says that this source's cache holds every planner and
+    estimator (``dualctrl compile`` made it); None where numba caches elsewhere."""
+    from numba.core import config
+
+    folder = config.CACHE_DIR
+    if not folder or Path(folder).name != f"numba-{source_hash()}":
+        return None
+    return Path(folder) / "warmed"
