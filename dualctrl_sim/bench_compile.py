@@ -42,34 +42,46 @@ def first_uses(names: list[str]) -> dict[str, dict[str, object]]:
     """Each named planner's first decision and each estimator's first step in this
     process, at the default scenario's initial belief (``mcts-mpcleaf``: MCTS with the MPC
     leaf value; ``belief-mdp``: one step of the tree search's generative model): its
-    seconds and what it returned (the input, or the belief's mean), for checking that a
-    cached kernel computes what a freshly compiled one does."""
+    seconds, the functions numba compiled for it, and what it returned (the input, or the
+    belief's mean), for checking that a cached kernel computes what a freshly compiled one
+    does."""
     import numpy as np
+    from numba.core import event
 
     from dualctrl_sim.episode import episode_streams
-    from dualctrl_sim.estimators import make_estimator
-    from dualctrl_sim.policies import build_policy
-    from dualctrl_sim.problem import BoxPushProblem
 
     scenario = Scenario(steps=1)
     rngs = episode_streams(scenario.seed, 0)
     initial = scenario.draw_initial_hyperstate(rngs["initial"])
     belief = scenario.initial_belief(initial, rngs["initial"])
-    z = np.zeros(len(scenario.channels))
     out: dict[str, dict[str, object]] = {}
     for key in [n for n in names if n]:
-        t0 = time.perf_counter()
-        if key in ESTIMATORS:
-            estimator = make_estimator(scenario.replace(estimator=key))
-            estimator.start(belief, rngs["estimator"])
-            result = estimator.step(belief, np.zeros(3), z).belief.mean
-        elif key == "belief-mdp":
-            result = BoxPushProblem(scenario).generate(belief, np.ones(3), rngs["planner"])[0].mean
-        else:
-            policy = build_policy(*_planner(key, scenario))
-            result, _ = policy.planner.act(policy.seen(belief, initial), rngs["planner"])
-        out[key] = {"seconds": time.perf_counter() - t0, "result": np.asarray(result).tolist()}
+        with event.install_recorder("numba:compile") as recorder:
+            t0 = time.perf_counter()
+            result = _first_use(key, scenario, belief, initial, rngs)
+            seconds = time.perf_counter() - t0
+        compiled = sum(1 for _, record in recorder.buffer if record.is_start)
+        out[key] = {"seconds": seconds, "compiled": compiled, "result": np.asarray(result).tolist()}
     return out
+
+
+def _first_use(key: str, scenario: Scenario, belief, initial, rngs) -> object:
+    """What the first use of ``key`` returns (see :func:`first_uses`)."""
+    import numpy as np
+
+    from dualctrl_sim.estimators import make_estimator
+    from dualctrl_sim.policies import build_policy
+    from dualctrl_sim.problem import BoxPushProblem
+
+    if key in ESTIMATORS:
+        estimator = make_estimator(scenario.replace(estimator=key))
+        estimator.start(belief, rngs["estimator"])
+        z = np.zeros(len(scenario.channels))
+        return estimator.step(belief, np.zeros(3), z).belief.mean
+    if key == "belief-mdp":
+        return BoxPushProblem(scenario).generate(belief, np.ones(3), rngs["planner"])[0].mean
+    policy = build_policy(*_planner(key, scenario))
+    return policy.planner.act(policy.seen(belief, initial), rngs["planner"])[0]
 
 
 def _planner(key: str, scenario: Scenario) -> tuple[str, Scenario]:
