@@ -109,30 +109,33 @@ def warm(
     workers: int = 2,
     say: Callable[[str], object] = lambda message: None,
     env: dict[str, str] | None = None,
-) -> float:
+) -> tuple[float, int]:
     """Compile every planner and estimator of the default scenario into the cache, in
-    ``workers`` processes at a time (1: one process, phase after phase); the seconds it
-    took. ``say`` is told each group as it starts and ends."""
+    ``workers`` processes at a time (1: one process, phase after phase): the seconds it
+    took and the functions compiled (0 where the cache held them all). ``say`` is told
+    each group as it starts and ends."""
     if workers < 1:
         raise ValueError(f"workers must be at least 1, got {workers}")
     start = time.perf_counter()
 
-    def compile_group(group: tuple[str, ...]) -> None:
+    def compile_group(group: tuple[str, ...]) -> int:
         t0 = time.perf_counter()
         say(f"compiling {', '.join(group)}")
-        child_first_uses(group, env)
-        say(f"compiled {', '.join(group)} in {time.perf_counter() - t0:.1f} s")
+        uses = child_first_uses(group, env)
+        compiled = sum(int(use["compiled"]) for use in uses.values())
+        say(f"compiled {', '.join(group)} in {time.perf_counter() - t0:.1f} s "
+            f"({compiled} functions)")  # fmt: skip
+        return compiled
 
     if workers == 1:
-        compile_group(tuple(name for phase in PHASES for group in phase for name in group))
+        compiled = compile_group(tuple(n for phase in PHASES for group in phase for n in group))
     else:
         with ThreadPoolExecutor(max_workers=workers) as pool:
-            for phase in PHASES:
-                list(pool.map(compile_group, phase))
+            compiled = sum(sum(pool.map(compile_group, phase)) for phase in PHASES)
     marker = warmed_marker()
     if marker is not None and not (env or {}).get("NUMBA_CACHE_DIR"):
         marker.touch()
-    return time.perf_counter() - start
+    return time.perf_counter() - start, compiled
 
 
 def compile_benchmarks(cold: bool = True) -> dict[str, float]:
@@ -143,5 +146,5 @@ def compile_benchmarks(cold: bool = True) -> dict[str, float]:
     out = {"mcts_warm_first_decision_s": float(warm_use["mcts"]["seconds"])}
     if cold:
         with tempfile.TemporaryDirectory(prefix="dualctrl-cold-cache-") as cache:
-            out["cold_compile_s"] = warm(2, env={"NUMBA_CACHE_DIR": cache})
+            out["cold_compile_s"] = warm(2, env={"NUMBA_CACHE_DIR": cache})[0]
     return out

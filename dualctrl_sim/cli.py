@@ -526,10 +526,11 @@ def _compile(args: argparse.Namespace) -> None:
     def say(what: str) -> None:
         print(f"compile: {what}", file=sys.stderr, flush=True)
 
-    seconds = warm(args.workers, say=say)
+    seconds, compiled = warm(args.workers, say=say)
     marker = warmed_marker()
-    where = f" in {marker.parent}" if marker is not None else ""
-    print(f"compiled every planner and estimator{where} in {seconds:.1f} s")
+    where = f" into {marker.parent}" if marker is not None else ""
+    print(f"compiled every planner and estimator{where} in {seconds:.1f} s "
+          f"({compiled} functions compiled, the rest loaded from the cache)")  # fmt: skip
 
 
 def _load_mujoco() -> None:

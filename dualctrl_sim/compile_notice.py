@@ -6,8 +6,9 @@ A listener on numba's ``numba:compile`` event hears every compilation that the d
 could not answer (a cache hit raises no event), so the notice appears exactly when a command
 compiles: once per process, a line saying what happens and how long it takes, then the name
 of each kernel as its compilation starts (a kernel that compiles the kernels it calls is
-one), and every few seconds that a long one is still compiling. The tree search is built
-from first-class functions that numba cannot cache, so its kernels compile in every process.
+one), and every few seconds that a long one is still compiling. Every kernel is cached, the
+tree search's included (``planners.specialise``), so a warm cache compiles nothing and the
+notice never appears.
 """
 
 from __future__ import annotations
@@ -25,8 +26,8 @@ from tqdm import tqdm
 HEARTBEAT_S = 5.0  # the longest the notices are silent while one kernel compiles
 FIRST_NOTICE = (
     "numba is compiling the kernels this command needs (a first run from an empty cache "
-    "takes about 1-2 minutes on 2 cores; the kernels are cached for later runs, except the "
-    "tree search's, which compile in every process in 10-20 s)"
+    "takes about 1-2 minutes on 2 cores; the kernels are cached for later runs, and "
+    "`dualctrl compile` fills the cache for every planner at once)"
 )
 
 

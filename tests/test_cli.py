@@ -115,3 +115,22 @@ def test_each_bench_figure_is_judged_against_its_target():
     assert verdict("render_fps", 14.9) == (">= 15", "missed")
     assert verdict("f_compiled_us", 1.0) == ("", "")  # no target
     assert {"cold_compile_s", "mcts_warm_first_decision_s", "qmdp_decision_ms"} <= set(TARGETS)
+
+
+@pytest.mark.parametrize("workers", ["0", "-1", "two", "nan"])
+def test_compile_refuses_a_bad_worker_count(workers):
+    p = dualctrl("compile", "--workers", workers)
+    assert p.returncode == 2
+    lines = p.stderr.strip().splitlines()
+    assert len(lines) == 1 and "--workers" in lines[0] and "Traceback" not in p.stderr
+
+
+def test_compile_fills_the_cache_so_that_no_later_process_compiles():
+    # The suite's session warmed this source's cache already (tests/conftest.py) or the
+    # command does it now; either way a second run compiles nothing and says so.
+    first = dualctrl("compile", "--workers", "2", timeout=900)
+    assert first.returncode == 0, first.stderr
+    again = dualctrl("compile", "--workers", "1")
+    assert again.returncode == 0, again.stderr
+    assert "compiled every planner and estimator into" in again.stdout
+    assert "(0 functions compiled, the rest loaded from the cache)" in again.stdout
