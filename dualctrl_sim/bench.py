@@ -34,6 +34,7 @@ TARGETS: dict[str, tuple[str, float]] = {
     "qmdp_decision_ms": ("<=", 20.0),
     "mcts_mpcleaf_decision_ms": ("<=", 100.0),
     "rollout_decision_ms": ("<=", 50.0),
+    "dual_mpc_decision_ms": ("<=", 50.0),
     "mcts_search_peak_mb": ("<=", 50.0),
     "mcts_warm_first_decision_s": ("<=", 1.0),
     "cold_compile_s": ("<=", 60.0),
@@ -169,8 +170,8 @@ def run_benchmarks(
         "f_reference_us": median_us(lambda: f_reference(xi, u, scenario.dt), reps),
         "h_reference_us": median_us(lambda: h_reference(xi, u), reps),
     }
-    say("decisions of mcts, qmdp, mcts with the MPC leaf and rollout (each compiles first, "
-        "10-30 s)")  # fmt: skip
+    say("decisions of mcts, qmdp, mcts with the MPC leaf, rollout and dual-mpc (each loads "
+        "its search from the cache, or compiles it first, 10-30 s)")  # fmt: skip
     trees = tree_benchmarks(scenario, quick)
     say("a MuJoCo control step and video rendering")
     world = world_benchmarks(scenario, quick)
@@ -238,8 +239,9 @@ def _mpc_benchmark(
 def tree_benchmarks(scenario: Scenario, quick: bool = False) -> dict[str, float]:
     """Median wall time of one decision of MCTS and QMDP at the scenario's tree settings
     (the paper's by default), of MCTS with the MPC leaf value (``mcts_mpcleaf``, at the same
-    iterations) and of the rollout planner at its settings, over the beliefs of the first
-    steps of an MPC episode (each planner compiled before the clock starts), and the peak
+    iterations), of the rollout planner and of the dual MPC at their settings, over the
+    beliefs of the first steps of an MPC episode (each planner compiled before the clock
+    starts), and the peak
     memory one MCTS search allocates (its tree and temporaries, by ``tracemalloc``)."""
     from dualctrl_sim.episode import episode_streams, run_episode
     from dualctrl_sim.policies import build_policy
@@ -254,6 +256,7 @@ def tree_benchmarks(scenario: Scenario, quick: bool = False) -> dict[str, float]
         "qmdp": ("qmdp", scenario),
         "mcts_mpcleaf": ("mcts", scenario.replace(tree_leaf_value="mpc")),
         "rollout": ("rollout", scenario),
+        "dual_mpc": ("dual-mpc", scenario),
     }
     for kind, (name, setting) in variants.items():
         planner = build_policy(name, setting).planner

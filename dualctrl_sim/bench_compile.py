@@ -24,13 +24,13 @@ from concurrent.futures import ThreadPoolExecutor
 from dualctrl_sim.compile_cache import warmed_marker
 from dualctrl_sim.scenario import ConfigError, Scenario
 
-PLANNERS = ("mpc", "mpc-oracle", "mcts", "mcts-mpcleaf", "qmdp", "rollout")
+PLANNERS = ("mpc", "mpc-oracle", "mcts", "mcts-mpcleaf", "qmdp", "rollout", "dual-mpc")
 ESTIMATORS = ("ukf", "iukf", "ekf", "pf")
 # What each worker compiles, phase by phase: a phase's groups share no kernel that the
 # phases before it have not compiled.
 PHASES = (
     (("mpc",), ("ukf", "iukf", "ekf", "belief-mdp")),
-    (("mcts", "qmdp", "mpc-oracle", "pf"), ("mcts-mpcleaf", "rollout")),
+    (("mcts", "qmdp", "mpc-oracle", "pf", "dual-mpc"), ("mcts-mpcleaf", "rollout")),
 )
 CHILD = (
     "import json, sys; from dualctrl_sim.bench_compile import first_uses; "

@@ -94,7 +94,8 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument(
         "--planner",
         default="mpc",
-        help="mcts, qmdp, rollout, mpc, mpc-oracle, mpc-cautious, package.module:ClassName (a "
+        help="mcts, qmdp, rollout, dual-mpc, mpc, mpc-oracle, mpc-cautious, "
+        "package.module:ClassName (a "
         "planner), sb3:PATH.zip (a Stable-Baselines3 model) or package.module:function (a "
         "callable observation -> input)",
     )
@@ -109,6 +110,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_scenario_options(run.add_argument_group(OPTION_GROUPS["tree"]), "tree")
     _add_scenario_options(run.add_argument_group(OPTION_GROUPS["bounding"]), "bounding")
     _add_scenario_options(run.add_argument_group(OPTION_GROUPS["rollout"]), "rollout")
+    _add_scenario_options(run.add_argument_group(OPTION_GROUPS["dual"]), "dual")
     run.add_argument(
         "--out",
         type=path_argument,

@@ -22,6 +22,7 @@ from planners.actions import (
 )
 from planners.base import GaussianBelief, Planner, Plugin
 from planners.bounding import bounded_actions
+from planners.dual_mpc import DualMPCPlanner
 from planners.l1_simplex import SimplexL1MPC
 from planners.leaf_values import (
     immediate_reward_value,
@@ -145,6 +146,20 @@ def _rollout(problem: BoxPushProblem) -> RolloutPlanner:
     return planner
 
 
+def _dual_mpc(problem: BoxPushProblem) -> DualMPCPlanner:
+    """The explicit dual MPC over certainty-equivalent MPC (at the belief mean), valuing a
+    belief by the MPC plan's value at its mean."""
+    scenario, model = problem.scenario, problem.tree_model()
+    settings = scenario.dual_mpc_settings()
+    base = mpc_mean_actions(N_STATE, N_INPUT, scenario.mpc_horizon)
+    value = mpc_plan_value(model, N_STATE, N_INPUT, scenario.mpc_horizon, settings.discount)
+    planner = DualMPCPlanner(model, base, value, settings)
+    planner.counters = _counted("mpc_step", base.params[-1]) | _counted(
+        "value_plan", value.params[-1]
+    )
+    return planner
+
+
 def _bounding(problem: BoxPushProblem, candidates: Plugin) -> Plugin:
     """The bounding heuristic on ``candidates``: the norm of the next positions and
     velocities within ``state_bound`` at ``tree_bound_confidence``, the belief's samples
@@ -176,6 +191,7 @@ POLICIES: dict[str, Callable[[BoxPushProblem], PolicySetup]] = {
     "mcts": lambda p: PolicySetup("mcts", _tree(p, mcts_settings)),
     "qmdp": lambda p: PolicySetup("qmdp", _tree(p, qmdp_settings)),
     "rollout": lambda p: PolicySetup("rollout", _rollout(p)),
+    "dual-mpc": lambda p: PolicySetup("dual-mpc", _dual_mpc(p)),
 }
 
 

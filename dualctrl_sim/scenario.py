@@ -38,6 +38,7 @@ from dualctrl_sim.model import (
 )
 from dualctrl_sim.ukf import BACKENDS, MEASUREMENT_TIMINGS, UKF, FilterModel, UKFSettings
 from planners.base import GaussianBelief
+from planners.dual_mpc import DualMPCSettings
 from planners.rollout import RolloutSettings
 from planners.tree_search import (
     EXPANSION_VALUES,
@@ -76,6 +77,7 @@ OPTION_GROUPS = {
     "bounding": "probabilistic bounding heuristic (mcts, qmdp; the paper's Algorithm 2; "
     "off by default)",
     "rollout": "the rollout planner (rollout)",
+    "dual": "the explicit dual MPC (dual-mpc; beyond the paper)",
 }
 
 # Physical upper limits, where a larger value cannot mean anything for a box pushed about on
@@ -441,6 +443,34 @@ class Scenario:
         RolloutSettings.discount, Real(0.0, 1.0, low_open=True, high_open=True),
         "the rollout planner's discount factor", option="rollout_discount", group="rollout",
     )  # fmt: skip
+    dual_candidates: int = setting(
+        DualMPCSettings.candidates, Integer(1, 10_000),
+        "dual MPC's candidate first inputs per decision (the CE-MPC input among them)",
+        option="dual_candidates", group="dual",
+    )  # fmt: skip
+    dual_uniform: int = setting(
+        DualMPCSettings.uniform, Integer(0, 10_000),
+        "of dual MPC's candidates, how many are uniform draws from the input box (the rest "
+        "perturbations of the CE-MPC input); below dual_candidates",
+        option="dual_uniform", group="dual",
+    )  # fmt: skip
+    dual_perturbation: float = setting(
+        DualMPCSettings.perturbation, Real(0.0, 100.0),
+        "standard deviation of dual MPC's perturbations, in units of u_max",
+        option="dual_perturbation", group="dual",
+    )  # fmt: skip
+    dual_weight: float = setting(
+        DualMPCSettings.weight, Real(0.0, 1e6),
+        "the weight of dual MPC's information term: the predicted posterior variance of "
+        "each component, weighted by the CE value's spread over one standard deviation of "
+        "it (docs/planners.md; 0: no value on information)",
+        option="dual_weight", group="dual",
+    )  # fmt: skip
+    dual_discount: float = setting(
+        DualMPCSettings.discount, Real(0.0, 1.0, low_open=True, high_open=True),
+        "dual MPC's discount of the CE value after the first step",
+        option="dual_discount", group="dual",
+    )  # fmt: skip
     # The MuJoCo world: its scene and its mismatch knobs (each off by default, which is the
     # paper's physics; docs/FIDELITY.md).
     mujoco_scene: str = setting(
@@ -497,6 +527,16 @@ class Scenario:
             horizon=self.rollout_horizon,
             discount=self.rollout_discount,
             confidence=self.rollout_confidence,
+        )
+
+    def dual_mpc_settings(self) -> DualMPCSettings:
+        """The dual MPC's settings of this scenario."""
+        return DualMPCSettings(
+            candidates=self.dual_candidates,
+            uniform=self.dual_uniform,
+            perturbation=self.dual_perturbation,
+            discount=self.dual_discount,
+            weight=self.dual_weight,
         )
 
     def __post_init__(self) -> None:
@@ -774,8 +814,14 @@ def _validate(s: Scenario) -> None:
             f"rollout_uniform: must be below rollout_candidates ({s.rollout_candidates}: one "
             f"candidate is the CE-MPC input), got {s.rollout_uniform}"
         )
+    if s.dual_uniform >= s.dual_candidates:
+        raise ConfigError(
+            f"dual_uniform: must be below dual_candidates ({s.dual_candidates}: one "
+            f"candidate is the CE-MPC input), got {s.dual_uniform}"
+        )
     try:
         s.search_settings()
         s.rollout_settings()
+        s.dual_mpc_settings()
     except ValueError as exc:  # pragma: no cover - the fields' domains are at least as strict
         raise ConfigError(str(exc)) from None

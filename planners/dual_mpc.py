@@ -1,0 +1,198 @@
+"""An explicit dual MPC: certainty-equivalent MPC's cost plus what each first input
+teaches, both computed without sampling noise.
+
+At each decision ``K`` candidate first inputs are drawn, as the rollout planner draws them
+(:mod:`planners.rollout`): the base policy's input (CE-MPC at the belief's mean), Gaussian
+perturbations of it, and uniform draws from the input box. Each candidate ``u`` is scored
+by
+
+    J(u) = R(b, u) + discount V(m'(u)) - weight * sum_k s_k P'_kk(u) / P_kk
+
+- ``m'(u)`` and ``P'(u)`` are the belief after ``u`` with the observation the filter
+  predicts (the problem's generative model with every random draw zero: the belief's mean
+  stepped without process noise and observed without sensor noise). The covariance of a
+  Gaussian filter's update does not depend on the measured value, so ``P'(u)`` is exactly
+  the covariance the filter will hold after ``u``, whatever is observed.
+- ``V`` is the value of the certainty-equivalent plan from a belief's mean (a leaf-value
+  plug-in, e.g. :func:`planners.leaf_values.mpc_plan_value`).
+- ``s_k = |V(m + sigma_k e_k) - 2 V(m) + V(m - sigma_k e_k)|`` is how much that value moves
+  over one standard deviation of the current belief along component ``k``, at second
+  order: the spread of the value that uncertainty about ``k`` leaves open. Second order,
+  because the first-order sensitivity vanishes where the value is even in a parameter (a
+  gain of unknown sign). ``P'_kk / P_kk`` is the share of that uncertainty the candidate
+  leaves (below 1 where the candidate's observation teaches about ``k``).
+
+So the information term is the predicted posterior variance of each component, weighted by
+what the value is sensitive to, in units of reward; ``weight`` trades it against the CE
+part (0: the candidate of best one-step-then-CE return, which teaches nothing on purpose).
+Dual MPC in the sense of the control literature (an explicit dual controller: a
+cost that rewards the anticipated reduction of uncertainty, e.g. Mesbah, "Stochastic model
+predictive control with active uncertainty learning", 2018); the choice of this term is
+this benchmark's (docs/FIDELITY.md).
+
+The planner knows nothing of boxes: the base policy is a ``next_action`` plug-in, the value
+an ``estimate_value`` plug-in, the problem a :class:`planners.base.TreeModel`. The whole
+decision runs in one compiled, cached function (:mod:`planners.specialise`).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numba
+import numpy as np
+
+from planners.base import GaussianBelief, ModelValues, Plugin, TreeModel, TreeStatistics
+from planners.specialise import require_compiled, require_plugin, specialise, template
+
+
+@dataclass(frozen=True)
+class DualMPCSettings:
+    """How many candidates (``candidates``, the base policy's input among them, ``uniform``
+    of them uniform draws from the box, the rest perturbations of the base input with a
+    standard deviation of ``perturbation`` times the box's half-width), the ``discount`` of
+    the value after the first step, and the information term's ``weight``."""
+
+    candidates: int = 16
+    uniform: int = 6
+    perturbation: float = 0.3
+    discount: float = 0.99
+    weight: float = 1.0
+
+    def __post_init__(self) -> None:
+        if self.candidates < 1:
+            raise ValueError(f"candidates: must be at least 1, got {self.candidates}")
+        if not 0 <= self.uniform < self.candidates:
+            raise ValueError(
+                f"uniform: must be in [0, candidates - 1] (one candidate is the base "
+                f"policy's), got {self.uniform}"
+            )
+        for name in ("perturbation", "weight"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0):
+                raise ValueError(f"{name}: must be a non-negative number, got {value}")
+        if not 0 < self.discount < 1:
+            raise ValueError(f"discount: must be in (0, 1), got {self.discount}")
+
+
+@template
+def decide(
+    model, base_params, value_params, mean, cov, settings, rng, candidates, scores, spread, *,
+    base, value,
+):  # fmt: skip
+    """Draw the candidates into ``candidates``, the value's spread along each component
+    into ``spread`` and each candidate's score into ``scores``, columns: the score, the CE
+    part ``R + discount V`` and the information penalty."""
+    count, uniform, perturbation, discount, weight = settings
+    low, high = model.u_low, model.u_high
+    candidates[0] = base(base_params, model, mean, cov, rng)
+    for k in range(1, count):
+        if k <= count - 1 - uniform:
+            u = candidates[0] + perturbation * 0.5 * (high - low) * rng.standard_normal(low.size)
+        else:
+            u = low + (high - low) * rng.random(low.size)
+        candidates[k] = np.minimum(np.maximum(u, low), high)
+    centre = value(value_params, model, mean, cov, 0, rng)
+    for k in range(mean.size):
+        spread[k] = 0.0
+        if cov[k, k] > 0.0:
+            sigma = math.sqrt(cov[k, k])
+            shifted = mean.copy()
+            shifted[k] = mean[k] + sigma
+            up = value(value_params, model, shifted, cov, 0, rng)
+            shifted[k] = mean[k] - sigma
+            down = value(value_params, model, shifted, cov, 0, rng)
+            spread[k] = abs(up - 2.0 * centre + down)
+    quiet = np.zeros(model.noise_size)  # the predicted observation: every draw zero
+    for j in range(count):
+        new_mean, new_cov, reward = model.generate(model.data, mean, cov, candidates[j], quiet)
+        ce = reward + discount * value(value_params, model, new_mean, new_cov, 0, rng)
+        penalty = 0.0
+        for k in range(mean.size):
+            if spread[k] > 0.0:
+                penalty += spread[k] * new_cov[k, k] / cov[k, k]
+        scores[j, 0] = ce - weight * penalty
+        scores[j, 1] = ce
+        scores[j, 2] = penalty
+
+
+class DualMPCPlanner:
+    """A :class:`planners.base.Planner`: the candidate first input of best dual score
+    ``J(u)`` (module docstring) on ``model``, with ``base`` proposing the CE input and
+    ``value`` valuing a belief's mean. Each decision's info reports the candidates and their
+    scores as a one-level ``TreeStatistics`` (so recordings draw them as a tree's root),
+    the information penalty of the chosen input and of CE-MPC's (``info_penalty``,
+    ``ce_info_penalty``), and ``counters`` as in
+    :class:`planners.tree_search.TreeSearchPlanner`.
+
+    The decision kernel is written out for the model's and plug-ins' kernels and loaded at
+    the first decision (from numba's cache when a process compiled it before), in
+    ``compile_time_s``, before that decision's clock starts."""
+
+    def __init__(
+        self,
+        model: TreeModel,
+        base: Plugin,
+        value: Plugin,
+        settings: DualMPCSettings | None = None,
+    ) -> None:
+        for name in ("generate", "is_terminal"):
+            require_compiled(f"TreeModel.{name}", getattr(model, name))
+        require_plugin("base policy", base)
+        require_plugin("value", value)
+        self.model, self.base, self.value = model, base, value
+        self.settings = settings or DualMPCSettings()
+        self.counters: dict[str, Any] = {}
+        self.compile_time_s: float | None = None
+        self._kernel: Any = None
+
+    def act(
+        self, belief: GaussianBelief, rng: np.random.Generator
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        """The best candidate's input; ``info["tree"]`` holds the candidates' scores."""
+        s = self.settings
+        before = {name: count() for name, count in self.counters.items()}
+        mean = np.array(belief.mean, dtype=float)
+        cov = np.array(belief.cov, dtype=float)
+        candidates = np.empty((s.candidates, self.model.u_low.size))
+        scores = np.empty((s.candidates, 3))
+        spread = np.empty(mean.size)
+        compiled = (s.candidates, s.uniform, float(s.perturbation), float(s.discount),
+                    float(s.weight))  # fmt: skip
+        arguments = (ModelValues.of(self.model), self.base.params, self.value.params, mean, cov,
+                     compiled, rng, candidates, scores, spread)  # fmt: skip
+        if self._kernel is None:  # compile (or load) before the clock starts
+            start = time.perf_counter()
+            kernel = specialise(decide, {"base": self.base, "value": self.value}, self.model)
+            self._kernel = kernel.compile(tuple(numba.typeof(v) for v in arguments))
+            self.compile_time_s = time.perf_counter() - start
+        start = time.perf_counter()
+        self._kernel(*arguments)
+        elapsed = time.perf_counter() - start
+        chosen = int(np.argmax(scores[:, 0]))  # the first of equals: CE-MPC's own among them
+        stats = TreeStatistics(
+            iterations=s.candidates,
+            belief_nodes=1,
+            action_nodes=s.candidates,
+            max_depth=1,
+            search_time_s=elapsed,
+            root_actions=candidates.copy(),
+            root_n=np.ones(s.candidates, dtype=np.int64),
+            root_q=scores[:, 0].copy(),
+            chosen=chosen,
+        )
+        info: dict[str, Any] = {
+            "tree": stats,
+            "search_time_ms": 1e3 * elapsed,
+            "fallback": False,
+            "info_penalty": float(scores[chosen, 2]),
+            "ce_info_penalty": float(scores[0, 2]),
+        }
+        info |= {name: count() - before[name] for name, count in self.counters.items()}
+        return candidates[chosen].copy(), info
+
+    def reset(self) -> None:
+        """Nothing is carried between decisions."""
