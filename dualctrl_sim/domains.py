@@ -182,4 +182,52 @@ class Vector:
         return f"a list of {self.length} numbers, each {self.element.describe()}"
 
 
-Domain = Real | Integer | Choice | Flag | Text | Vector
+@dataclass(frozen=True)
+class PerComponent:
+    """One number for every component, or a list of ``length`` numbers, one each (the
+    components named by ``names``), each in the ``element`` domain. The value is kept as
+    given (a number stays a number); :func:`components` spreads it out."""
+
+    length: int
+    element: Real
+    names: tuple[str, ...]
+
+    def convert(self, name: str, value: Any) -> float | tuple[float, ...]:
+        """``value`` as a float or a tuple of floats, or ConfigError if it is neither a
+        number nor a list of ``length`` numbers."""
+        if isinstance(value, int | float) and not isinstance(value, bool):
+            return float(value)
+        numbers = isinstance(value, list | tuple) and all(
+            isinstance(v, int | float) and not isinstance(v, bool) for v in value
+        )
+        if not numbers or len(value) != self.length:
+            raise ConfigError(
+                f"{name}: expected a number or a list of {self.length} numbers "
+                f"({', '.join(self.names)}), got {value!r}"
+            )
+        return tuple(float(v) for v in value)
+
+    def check(self, name: str, value: float | tuple[float, ...]) -> None:
+        """ConfigError unless every entry lies in the element domain."""
+        if isinstance(value, tuple):
+            for component, v in zip(self.names, value, strict=True):
+                self.element.check(f"{name}[{component}]", v)
+        else:
+            self.element.check(name, value)
+
+    def describe(self) -> str:
+        """The domain in words."""
+        return (
+            f"a number, or a list of {self.length} ({', '.join(self.names)}), each "
+            f"{self.element.describe()}"
+        )
+
+
+def components(value: float | tuple[float, ...], length: int) -> tuple[float, ...]:
+    """A :class:`PerComponent` setting's value for each of its ``length`` components."""
+    if isinstance(value, tuple):
+        return value
+    return (float(value),) * length
+
+
+Domain = Real | Integer | Choice | Flag | Text | Vector | PerComponent

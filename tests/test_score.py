@@ -17,7 +17,7 @@ from dualctrl_sim.cli import main
 from dualctrl_sim.experiments.baselines import read_baselines
 from dualctrl_sim.experiments.score_cli import STORE_NAME
 from dualctrl_sim.experiments.store import ResultsStore
-from dualctrl_sim.experiments.suite import DEFAULT_SUITE, fingerprints, load_suite
+from dualctrl_sim.experiments.suite import DEFAULT_SUITE, differences, fingerprints, load_suite
 
 SUITE = load_suite(DEFAULT_SUITE)
 BASELINES = read_baselines(SUITE)
@@ -47,7 +47,8 @@ def _stored(out: Path, planner: str) -> dict[tuple[str, int], float]:
 
 def test_the_committed_baselines_fit_the_suite():
     assert BASELINES.meta["suite_version"] == SUITE.version
-    assert BASELINES.meta["conditions"] == fingerprints(SUITE.spec)
+    # The same suite: the same fields (bar fields added since at their defaults) and draws.
+    assert differences(BASELINES.meta["conditions"], fingerprints(SUITE.spec)) == ""
     planners = {e.planner for e in BASELINES.episodes}
     assert planners == set(SUITE.spec.planners)
     for planner in SUITE.spec.planners:  # every trial of every condition where it applies
@@ -158,3 +159,19 @@ def test_ctrl_c_stops_a_scoring_and_leaves_no_card(tmp_path):
     assert run.returncode == 130, stderr
     assert stderr.strip().splitlines()[-1] == "interrupted"
     assert not any(p.name.startswith("scorecard") for p in out.iterdir())
+
+
+def test_a_field_added_at_its_default_leaves_the_baselines_valid():
+    today = fingerprints(SUITE.spec)
+    older = json.loads(json.dumps(today))
+    for entry in older.values():  # as made before dual MPC's fields existed
+        entry["fingerprint"] = "older"
+        del entry["fields"]["dual_weight"]
+    assert differences(older, today) == ""
+    for entry in older.values():  # a field that existed, at another value: a difference
+        entry["fields"]["rollout_horizon"] = 3
+    assert "rollout_horizon was 3" in differences(older, today)
+    for entry in older.values():  # the same fields, but other first draws: a difference
+        entry["fields"]["rollout_horizon"] = today[next(iter(today))]["fields"]["rollout_horizon"]
+        entry["draws"] = "another world"
+    assert "first draws differ" in differences(older, today)

@@ -141,21 +141,29 @@ def differences(committed: dict[str, dict[str, Any]], today: dict[str, dict[str,
     """In words, what differs between two suites' fingerprints (empty if nothing does)."""
     if set(committed) != set(today):
         return f"the conditions differ (committed: {sorted(committed)}; today: {sorted(today)})"
+    defaults = strict_json(Scenario().to_dict())
     for name, now in today.items():
         then = committed[name]
         if then["fingerprint"] == now["fingerprint"]:
             continue
+        # A field added since, at its default, is the old behaviour by construction (a new
+        # setting's default is what the code did before it): it changes no episode.
+        added = {
+            k for k in now["fields"].keys() - then["fields"].keys()
+            if now["fields"][k] == defaults.get(k)
+        }  # fmt: skip
         changed = sorted(
             k for k in then["fields"].keys() | now["fields"].keys()
-            if then["fields"].get(k) != now["fields"].get(k)
+            if k not in added and then["fields"].get(k) != now["fields"].get(k)
         )  # fmt: skip
         if changed:
             first = changed[0]
             was, now_value = then["fields"].get(first), now["fields"].get(first)
             more = f" and {len(changed) - 1} more field(s)" if len(changed) > 1 else ""
             return f"condition {name!r}: {first} was {was!r}, is {now_value!r}{more}"
-        return (
-            f"condition {name!r}: every field is the same, but the world's first draws differ "
-            "(the model, a world or the seeding changed)"
-        )
+        if then["draws"] != now["draws"]:
+            return (
+                f"condition {name!r}: every field is the same, but the world's first draws "
+                "differ (the model, a world or the seeding changed)"
+            )
     return ""
