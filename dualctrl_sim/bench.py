@@ -100,7 +100,7 @@ def mpc_instances(
         for d in MPC_DISCRETISATIONS
         for p in REWARD_PRESETS
     }
-    lower = Scenario().param_lower_bound
+    lower = Scenario().param_lower[0]  # the mass's
     rng = np.random.default_rng(seed)
     for i in range(count):
         key = classes[i % len(classes)]
@@ -287,7 +287,7 @@ def world_benchmarks(scenario: Scenario, quick: bool = False) -> dict[str, float
     world = scenario.replace(truth="mujoco")
     truth = make_truth(world)
     rng = np.random.default_rng(0)
-    inputs = rng.uniform(-world.u_max, world.u_max, (50, 3))
+    inputs = rng.uniform(-world.u_bound, world.u_bound, (50, 3))
     start = world.draw_initial_hyperstate(rng)
     times = []
     for _ in range(2 if quick else 20):

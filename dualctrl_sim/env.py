@@ -141,7 +141,7 @@ class BoxPushEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         self.observation_space = view_space(scenario, "measurement")
         self.observation_names = view_names(scenario, "measurement")
         self.action_space = gymnasium.spaces.Box(
-            -scenario.u_max, scenario.u_max, (N_INPUT,), dtype=np.float64
+            -scenario.u_bound, scenario.u_bound, (N_INPUT,), dtype=np.float64
         )
         self._world = make_truth(scenario)
         self._state_w = scenario.reward_weights.state_vector()

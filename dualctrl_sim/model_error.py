@@ -80,7 +80,7 @@ def sample_starts(
     starts[:, [PX, PY]] = rng.uniform(-2.0, 2.0, (samples, 2))
     starts[:, TH] = rng.uniform(-math.pi, math.pi, samples)
     starts[:, VELOCITIES] = rng.standard_normal((samples, 3))
-    inputs = rng.uniform(-scenario.u_max, scenario.u_max, (samples, horizon, 3))
+    inputs = rng.uniform(-scenario.u_bound, scenario.u_bound, (samples, horizon, 3))
     return starts, inputs
 
 

@@ -277,7 +277,7 @@ def _log_series(rec: rr.RecordingStream, result: EpisodeResult) -> None:
         _scalars(rec, f"params/{p}/upper", est[:, j] + 2 * sd, dt)
         _scalars(rec, f"params/{p}/lower", est[:, j] - 2 * sd, dt)
         _scalars(rec, f"params/{p}/abs_error", np.abs(true[:, j] - est[:, j]), dt)
-    u_max = result.scenario.u_max
+    u_max = float(np.max(result.scenario.u_bound))  # the widest input's (per input below)
     steps = len(result.action)
     for i, u in enumerate(INPUT_NAMES):
         _style(rec, f"control/{u}", (TRUE_COLOUR, ESTIMATE_COLOUR, (40, 180, 60))[i], u)

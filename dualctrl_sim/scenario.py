@@ -24,13 +24,27 @@ from typing import Any
 
 import numpy as np
 
-from dualctrl_sim.domains import Choice, ConfigError, Domain, Flag, Integer, Real, Text, Vector
+from dualctrl_sim.domains import (
+    Choice,
+    ConfigError,
+    Domain,
+    Flag,
+    Integer,
+    PerComponent,
+    Real,
+    Text,
+    Vector,
+    components,
+)
 from dualctrl_sim.model import (
     DISCRETISATIONS,
+    INPUT_NAMES,
     MEASUREMENTS,
     N_HYPER,
+    N_INPUT,
     N_PARAM,
     N_STATE,
+    PARAM_NAMES,
     REWARD_PRESETS,
     SENSOR_SETS,
     RewardWeights,
@@ -128,7 +142,12 @@ class Scenario:
         "on the rotation too, dt^2 input terms; docs/FIDELITY.md)",
         option="discretisation", group="world",
     )  # fmt: skip
-    u_max: float = setting(5.0, _POSITIVE, "the bound on each input's magnitude (N, N m)")
+    u_max: float | tuple[float, ...] = setting(
+        5.0, PerComponent(N_INPUT, Real(0.0, 1e6), INPUT_NAMES),
+        "the bound on each input's magnitude (N, N, N m): one for all, or one each (a bound "
+        "of 0 switches an input off: [5, 5, 0] pushes without the direct torque); at least "
+        "one positive",
+    )  # fmt: skip
     truth: str = setting(
         "linear", Choice(TRUTHS), "the ground truth: the paper's model or the MuJoCo world",
         option="truth", group="world",
@@ -142,20 +161,31 @@ class Scenario:
     param_drift_factor: float = setting(
         1.0, _NOISE_FACTOR, "the parameters drift by process_noise times this (paper: 1)"
     )
-    param_lower_bound: float = setting(
-        0.0625, _POSITIVE,
-        "every parameter is truncated from below at this bound (the paper's lower bound)",
+    param_lower_bound: float | tuple[float, ...] = setting(
+        0.0625, PerComponent(N_PARAM, Real(-MAX_INITIAL, MAX_INITIAL), PARAM_NAMES),
+        "the parameters are truncated from below at this bound (the paper's lower bound): "
+        "one for all, or one each; mass, friction and inertia's positive, the offsets' may "
+        "be negative (a signed offset)",
         option="param_lower_bound", group="episode",
     )  # fmt: skip
+    param_upper_bound: float | tuple[float, ...] = setting(
+        math.inf,
+        PerComponent(N_PARAM, Real(-MAX_INITIAL, allow_inf=True, inf_means="no bound"),
+                     PARAM_NAMES),
+        "the parameters are truncated from above at this bound (inf: none; friction also at "
+        "friction_max): one for all, or one each; above the lower bound",
+    )  # fmt: skip
     friction_max: float = setting(3.0, _POSITIVE, "friction is truncated from above at this value")
-    param_prior_mean: float = setting(
-        1.0,
-        Real(0.0, MAX_INITIAL, low_open=True),
-        "the mean of the parameters' prior N(mean, var), truncated (the filter's prior too)",
-    )
-    param_prior_var: float = setting(
-        0.5, _POSITIVE_VARIANCE, "the variance of the parameters' prior"
-    )
+    param_prior_mean: float | tuple[float, ...] = setting(
+        1.0, PerComponent(N_PARAM, Real(-MAX_INITIAL, MAX_INITIAL), PARAM_NAMES),
+        "the mean of the parameters' prior N(mean, var), truncated (the filter's prior too): "
+        "one for all, or one each (0 for an offset: its sign unknown); mass, friction and "
+        "inertia's positive",
+    )  # fmt: skip
+    param_prior_var: float | tuple[float, ...] = setting(
+        0.5, PerComponent(N_PARAM, _POSITIVE_VARIANCE, PARAM_NAMES),
+        "the variance of the parameters' prior: one for all, or one each",
+    )  # fmt: skip
     initial_draw: str = setting(
         "truth", Choice(INITIAL_DRAWS),
         "which side of the initial parameter error is drawn from the prior: the true "
@@ -552,14 +582,22 @@ class Scenario:
     @property
     def param_lower(self) -> np.ndarray:
         """Lower truncation bound of each parameter."""
-        return np.full(N_PARAM, self.param_lower_bound)
+        return np.array(components(self.param_lower_bound, N_PARAM))
 
     @property
     def param_upper(self) -> np.ndarray:
-        """Upper truncation bound of each parameter (only friction is capped)."""
-        upper = np.full(N_PARAM, np.inf)
-        upper[1] = self.friction_max
+        """Upper truncation bound of each parameter (friction also at ``friction_max``)."""
+        upper = np.array(components(self.param_upper_bound, N_PARAM))
+        upper[1] = min(upper[1], self.friction_max)
         return upper
+
+    @property
+    def param_prior(self) -> tuple[np.ndarray, np.ndarray]:
+        """The parameters' prior: each one's mean and variance (before truncation)."""
+        return (
+            np.array(components(self.param_prior_mean, N_PARAM)),
+            np.array(components(self.param_prior_var, N_PARAM)),
+        )
 
     @property
     def channels(self) -> tuple[int, ...]:
@@ -569,7 +607,7 @@ class Scenario:
     @property
     def u_bound(self) -> np.ndarray:
         """Per-input magnitude bound."""
-        return np.full(3, self.u_max)
+        return np.array(components(self.u_max, N_INPUT))
 
     def process_cov(self, factor: float = 1.0) -> np.ndarray:
         """Process noise covariance of the hyperstate (parameters drift by the same)."""
@@ -612,9 +650,7 @@ class Scenario:
         if self.initial_draw == "truth":
             params = self._draw_params(rng)
         else:
-            params = np.clip(
-                np.full(N_PARAM, self.param_prior_mean), self.param_lower, self.param_upper
-            )
+            params = np.clip(self.param_prior[0], self.param_lower, self.param_upper)
         return np.concatenate([state, params])
 
     def initial_belief(
@@ -627,22 +663,18 @@ class Scenario:
         mean[:N_STATE] = true_hyperstate[:N_STATE] + math.sqrt(
             self.belief_state_var
         ) * rng.standard_normal(N_STATE)
+        prior_mean, prior_var = self.param_prior
         if self.initial_draw == "truth":
-            mean[N_STATE:] = self.param_prior_mean
+            mean[N_STATE:] = prior_mean
         else:
             mean[N_STATE:] = self._draw_params(rng)
-        cov = np.diag(
-            np.concatenate(
-                [np.full(N_STATE, self.belief_state_var), np.full(N_PARAM, self.param_prior_var)]
-            )
-        )
+        cov = np.diag(np.concatenate([np.full(N_STATE, self.belief_state_var), prior_var]))
         return GaussianBelief(mean, cov)
 
     def _draw_params(self, rng: np.random.Generator) -> np.ndarray:
         """Parameters from the prior N(param_prior_mean, param_prior_var), truncated."""
-        params = self.param_prior_mean + math.sqrt(self.param_prior_var) * rng.standard_normal(
-            N_PARAM
-        )
+        prior_mean, prior_var = self.param_prior
+        params = prior_mean + np.sqrt(prior_var) * rng.standard_normal(N_PARAM)
         return np.clip(params, self.param_lower, self.param_upper)
 
     # -- I/O -------------------------------------------------------------------------------
@@ -778,8 +810,27 @@ def _validate(s: Scenario) -> None:
         f.metadata["domain"].check(name, getattr(s, name))
     # A zero mass or inertia makes the model singular, so the lower bound must be positive
     # (its domain) and below the friction cap.
-    if s.param_lower_bound >= s.friction_max:
+    lower, upper = s.param_lower, s.param_upper
+    prior_mean, _ = s.param_prior
+    for k in range(3):  # mass, friction and inertia are positive; the offsets may not be
+        if not lower[k] > 0.0:
+            raise ConfigError(
+                f"param_lower_bound[{PARAM_NAMES[k]}]: must be positive, got {lower[k]}"
+            )
+        if not prior_mean[k] > 0.0:
+            raise ConfigError(
+                f"param_prior_mean[{PARAM_NAMES[k]}]: must be positive, got {prior_mean[k]}"
+            )
+    if lower[1] >= s.friction_max:
         raise ConfigError("param_lower_bound must be below friction_max")
+    for k in range(N_PARAM):
+        if not lower[k] < upper[k]:
+            raise ConfigError(
+                f"param_upper_bound[{PARAM_NAMES[k]}]: must be above the lower bound "
+                f"({lower[k]}), got {upper[k]}"
+            )
+    if not np.any(s.u_bound > 0.0):
+        raise ConfigError("u_max: at least one input's bound must be positive, got all 0")
     if s.mujoco_grip_timeconst > 0 and s.mujoco_pusher_mass == 0:
         raise ConfigError(
             "mujoco_grip_timeconst needs mujoco_pusher_mass > 0 (a compliant grip holds a "

@@ -82,7 +82,7 @@ def test_sources_that_set_one_field_each_of_a_pair_are_not_refused_alone(tmp_pat
         ("filter_meas_noise", 1e3, "filter_meas_noise: must be in (0, 100]"),
         ("init_state_mean", [1e308, 1, 1, 1, 1, 1], "init_state_mean[0]: must be in [-100, 100]"),
         ("init_state_std", [0, 0, 0, 0, 0, 1e150], "init_state_std[5]: must be in [0, 100]"),
-        ("param_prior_mean", 1e150, "param_prior_mean: must be in (0, 100]"),
+        ("param_prior_mean", 1e150, "param_prior_mean: must be in [-100, 100]"),
         ("truth_drift_multiplier", 1e6, "truth_drift_multiplier: must be in [0, 100]"),
     ],
 )

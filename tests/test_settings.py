@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from dualctrl_sim.cli import build_parser, main
-from dualctrl_sim.domains import Choice, Flag, Integer, Real, Text, Vector
+from dualctrl_sim.domains import Choice, Flag, Integer, PerComponent, Real, Text, Vector
 from dualctrl_sim.field_reference import field_reference
 from dualctrl_sim.scenario import FIELDS, SCENARIO_OPTIONS, ConfigError, Scenario, build_scenario
 
@@ -44,6 +44,11 @@ def _bad_values(domain):
             [math.inf] * domain.length,
             "1",
         ]
+    if isinstance(domain, PerComponent):  # a bad number, or a list with one bad entry
+        bad = _bad_values(domain.element)
+        good = next(v for v in (1.0, 0.5, 0.0) if v >= domain.element.low)
+        lists = [[good] * (domain.length - 1) + [v] for v in bad if not isinstance(v, str)]
+        return bad + lists + [[good] * (domain.length + 1), "1"]
     raise AssertionError(f"a domain without bad values: {domain!r}")
 
 
@@ -93,9 +98,14 @@ def test_set_reaches_any_field_and_bad_sets_are_one_line(tmp_path, capsys):
     assert main([*args, "--set", "u_max=2.5", "--set", "initial_draw=estimate"]) == 0
     scenario = json.loads((out / "summary.json").read_text())["scenario"]
     assert (scenario["u_max"], scenario["initial_draw"]) == (2.5, "estimate")
+    assert main([*args, "--set", "u_max=[5, 5, 0]"]) == 0  # one bound each: push only
+    assert json.loads((out / "summary.json").read_text())["scenario"]["u_max"] == [5, 5, 0]
     for bad, message in [
         ("u_max", "--set: expected FIELD=VALUE"),
-        ("u_max=nan", "u_max: must be a positive number, got nan"),
+        ("u_max=nan", "u_max: must be in [0, 1000000], got nan"),
+        ("u_max=[5, 5]", "u_max: expected a number or a list of 3 numbers (Fx, Fy, T)"),
+        ("u_max=[5, 5, nan]", "u_max[T]: must be in [0, 1000000], got nan"),
+        ("u_max=[0, 0, 0]", "u_max: at least one input's bound must be positive"),
         ("dt=1e6", "dt: must be in (0, 1], got 1000000.0"),
         ("no_field=1", "unknown setting 'no_field'"),
     ]:
