@@ -71,5 +71,9 @@
     <jointpos name="angle" joint="box_yaw"/>
     <jointvel name="angular_velocity" joint="box_yaw"/>
     <frameangacc name="angular_acc" objtype="body" objname="box"/>
+    <!-- The centre of mass's (objtype "body": the inertial frame), for sensors = "com". -->
+    <framepos name="com_pos" objtype="body" objname="box"/>
+    <framelinvel name="com_vel" objtype="body" objname="box"/>
+    <framelinacc name="com_acc" objtype="body" objname="box"/>
   </sensor>
 </mujoco>

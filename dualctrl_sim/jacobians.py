@@ -59,7 +59,7 @@ def f_jacobian(xi: np.ndarray, u: np.ndarray, dt: float) -> np.ndarray:
 
 @njit(cache=True, error_model="numpy")
 def h_jacobian(xi: np.ndarray, u: np.ndarray) -> np.ndarray:
-    """``dh/dxi`` of all 12 channels of the measurement at ``xi`` (12 x 11)."""
+    """``dh/dxi`` of all 16 channels of the measurement at ``xi`` (16 x 11)."""
     c, s, rx, ry, ax, ay, alpha, dal_th, dal_rbx, dal_rby, dal_j = _partials(xi, u)
     m, mu, w = xi[6], xi[7], xi[5]
     w2 = w * w
@@ -116,4 +116,7 @@ def h_jacobian(xi: np.ndarray, u: np.ndarray) -> np.ndarray:
     jac[11, 5] = -mu / m
     jac[11, 6] = mu * w / (m * m)
     jac[11, 7] = -w / m
+    # The centre of mass's position and velocity.
+    for row, column in ((12, 0), (13, 1), (14, 3), (15, 4)):
+        jac[row, column] = 1.0
     return jac

@@ -41,16 +41,19 @@ PX, PY, TH, VX, VY, OM, M, MU, J, RBX, RBY = range(11)
 N_HYPER = 11
 N_STATE = 6
 N_PARAM = 5
-N_OBS = 12  # the paper's 9 channels, then the 3 the authors' measurement has instead
+N_OBS = 16  # the paper's 9 channels, the 3 the authors' measurement has instead, the centre's 4
 N_INPUT = 3
 
 HYPERSTATE_NAMES = ("px", "py", "ptheta", "vx", "vy", "omega", "m", "mu_v", "J", "rbx", "rby")
 PARAM_NAMES = HYPERSTATE_NAMES[N_STATE:]
 # h's channels: the paper's contact-point kinematics (the first 9), then the authors' code's
 # three accelerations (``SSM.jl`` ``h``): the centre of mass's, without the offset's terms,
-# and an angular acceleration slowed by friction as the authors' step slows the rotation.
+# and an angular acceleration slowed by friction as the authors' step slows the rotation;
+# then the centre of mass's position and velocity (beyond the paper: sensors that see the
+# box's centre, not the contact point, so that the pose says nothing of the offset).
 OBS_NAMES = (
-    "cx", "cy", "ptheta", "cvx", "cvy", "omega", "cax", "cay", "alpha", "ax", "ay", "alpha_f"
+    "cx", "cy", "ptheta", "cvx", "cvy", "omega", "cax", "cay", "alpha", "ax", "ay", "alpha_f",
+    "px", "py", "vx", "vy",
 )  # fmt: skip
 INPUT_NAMES = ("Fx", "Fy", "T")
 # What each measurement model measures, by sensor set: channels of h (indices into
@@ -58,12 +61,17 @@ INPUT_NAMES = ("Fx", "Fy", "T")
 # acceleration with the angle and its rates; "authors" the authors' code's, which shares
 # the first six and has the centre of mass's accelerations instead. In either, "full" is
 # all nine, "no-accel" drops the accelerations and "pose" keeps the contact point's
-# position and the angle.
+# position and the angle. The "com" sets measure the centre of mass instead of the contact
+# point: its position, velocity and acceleration, with the angle and its rates ("com"),
+# without the accelerations ("com-no-accel"), or its position and the angle ("com-pose").
 MEASUREMENTS = ("contact", "authors")
 SENSOR_SETS: dict[str, tuple[int, ...]] = {
     "full": tuple(range(9)),
     "no-accel": tuple(range(6)),
     "pose": (0, 1, 2),
+    "com": (12, 13, 2, 14, 15, 5, 9, 10, 8),
+    "com-no-accel": (12, 13, 2, 14, 15, 5),
+    "com-pose": (12, 13, 2),
 }
 _AUTHORS_ACCELERATIONS = {6: 9, 7: 10, 8: 11}
 
@@ -220,9 +228,10 @@ def _zoh_interval_reference(xi: np.ndarray, u: np.ndarray, dt: float) -> np.ndar
 
 
 def h_reference(xi: np.ndarray, u: np.ndarray) -> np.ndarray:
-    """All 12 channels of h (``OBS_NAMES``): the paper's 9-d measurement (contact-point
+    """All 16 channels of h (``OBS_NAMES``): the paper's 9-d measurement (contact-point
     position, velocity and acceleration, with the angle, angular velocity and angular
-    acceleration), then the authors' code's accelerations."""
+    acceleration), the authors' code's accelerations, then the centre of mass's position
+    and velocity."""
     ax, ay, alpha = accelerations_reference(xi, u)
     c, s = math.cos(xi[TH]), math.sin(xi[TH])
     rx = c * xi[RBX] - s * xi[RBY]
@@ -242,6 +251,10 @@ def h_reference(xi: np.ndarray, u: np.ndarray) -> np.ndarray:
             ax,  # the authors' code's: the centre of mass's accelerations, and
             ay,
             alpha - xi[MU] / xi[M] * w,  # the rotation slowed as its step slows it
+            xi[PX],  # the centre of mass's position and velocity
+            xi[PY],
+            xi[VX],
+            xi[VY],
         ]
     )
 
@@ -306,6 +319,10 @@ def h_trig_into(xi: np.ndarray, u: np.ndarray, c: float, s: float, out: np.ndarr
     out[9] = ax
     out[10] = ay
     out[11] = alpha - xi[7] / xi[6] * w
+    out[12] = xi[0]
+    out[13] = xi[1]
+    out[14] = xi[3]
+    out[15] = xi[4]
 
 
 @njit(cache=True, error_model="numpy")

@@ -207,7 +207,9 @@ class Scenario:
     sensors: str = setting(
         "full", Choice(tuple(SENSOR_SETS)),
         "the measured channels of h, for the truth, the filter and the tree alike: all nine "
-        "(the paper), all but the accelerations, or the contact point's position and the angle",
+        "(the paper), all but the accelerations, or the contact point's position and the "
+        "angle; the com sets measure the centre of mass instead of the contact point (beyond "
+        "the paper: the pose then says nothing of the offset)",
         option="sensors", group="world",
     )  # fmt: skip
     measurement: str = setting(

@@ -37,6 +37,9 @@ SENSORS = (
     "angle",
     "angular_velocity",
     "angular_acc",
+    "com_pos",
+    "com_vel",
+    "com_acc",
 )
 
 

@@ -107,7 +107,7 @@ def test_the_authors_measurement_is_ssm_jl_in_the_papers_channel_order():
     assert measured_channels("full", "contact") == tuple(range(9))
     assert measured_channels("no-accel", "authors") == tuple(range(6))
     assert measured_channels("pose", "authors") == (0, 1, 2)
-    assert N_OBS == 12
+    assert N_OBS == 16
 
 
 def test_the_authors_linear_model_is_their_step_at_a_frozen_estimate():

@@ -112,3 +112,28 @@ def test_the_mujoco_world_puts_the_contact_at_a_negative_offset():
     start[RB] = [-0.4, 0.3]
     world.reset(np.random.default_rng(0), start)
     assert world.state()[RB].tolist() == pytest.approx([-0.4, 0.3])
+
+
+@pytest.mark.parametrize("kind", ["ukf", "iukf", "ekf"])
+def test_centre_of_mass_sensors_say_nothing_of_the_offset_without_a_push(kind):
+    """At rest and unpushed, the contact point's pose reveals the offset (it is p + R r_b);
+    the centre's pose does not, so the offset's variance stays where the prior put it."""
+    variances = {}
+    for sensors in ("pose", "com-pose"):
+        s = Scenario(estimator=kind, sensors=sensors, process_noise=1e-6, meas_noise=1e-2,
+                     filter_meas_noise=1e-2, param_lower_bound=(0.0625,) * 3 + (-2.0, -2.0),
+                     param_upper_bound=2.0)  # fmt: skip
+        estimator = make_estimator(s)
+        truth = np.concatenate([np.zeros(N_STATE), [1.0, 1.0, 1.0, 0.4, -0.3]])
+        belief = GaussianBelief(truth.copy(), np.diag(np.full(11, 1e-4)))
+        belief.cov[RB, RB] = 0.25
+        belief.mean[RB] = 0.0
+        estimator.start(belief, np.random.default_rng(0))
+        world = make_truth(s)
+        world.reset(np.random.default_rng(1), truth)
+        for _ in range(5):
+            z = world.step(np.zeros(3))
+            belief = estimator.step(belief, np.zeros(3), z).belief
+        variances[sensors] = np.diag(belief.cov)[RB]
+    assert np.all(variances["pose"] < 0.05)  # learnt from the pose alone
+    assert np.all(variances["com-pose"] > 0.2)  # nothing learnt

@@ -16,19 +16,51 @@ from planners.base import GaussianBelief
 @pytest.mark.parametrize("truth", ["linear", "mujoco"])
 @pytest.mark.parametrize("sensors", list(SENSOR_SETS))
 def test_the_truth_measures_the_chosen_channels_of_h(sensors, truth):
-    full = Scenario(truth=truth)
     chosen = Scenario(truth=truth, sensors=sensors)
     channels = list(SENSOR_SETS[sensors])
-    start = full.draw_initial_hyperstate(np.random.default_rng(0))
-    worlds = [make_truth(s) for s in (full, chosen)]
-    for world in worlds:
-        world.reset(np.random.default_rng(1), start)
+    start = chosen.draw_initial_hyperstate(np.random.default_rng(0))
     u = np.array([1.0, -0.5, 0.2])
-    z_full, z_chosen = (world.step(u) for world in worlds)
-    assert z_chosen.shape == (len(channels),)
-    np.testing.assert_array_equal(z_chosen, z_full[channels])
+    world = make_truth(chosen)
+    world.reset(np.random.default_rng(1), start)
+    z = world.step(u)
+    assert z.shape == (len(channels),)
     if truth == "linear":
-        np.testing.assert_allclose(z_full, h_reference(worlds[0].state(), u)[:9], rtol=1e-12)
+        np.testing.assert_allclose(z, h_reference(world.state(), u)[channels], rtol=1e-12)
+        return
+    # The MuJoCo world: each channel is the same sensor whatever set it is read in.
+    full = make_truth(Scenario(truth=truth))
+    full.reset(np.random.default_rng(1), start)
+    z_full = full.step(u)
+    for i, k in enumerate(channels):
+        if k < 9:
+            assert z[i] == z_full[k], OBS_NAMES[k]
+    # The centre's position and velocity are the box's own state.
+    state = world.state()
+    for i, k in enumerate(channels):
+        if k >= 12:
+            assert z[i] == pytest.approx(state[[0, 1, 3, 4][k - 12]], abs=1e-9), OBS_NAMES[k]
+
+
+def test_the_centre_of_mass_sensors_agree_between_the_two_worlds():
+    """Same start, same input: the linear and the MuJoCo world read the centre's position,
+    velocity and acceleration, the angle and its rates alike, within what sets the worlds
+    apart (an Euler step against 20 RK4 substeps over 0.1 s: the position's Euler error is
+    about dt^2 a / 2, 1 cm here)."""
+    errors = {}
+    for sensors in ("com", "full"):  # the contact point's sensors: the worlds' known error
+        scenarios = [Scenario(truth=t, sensors=sensors, process_noise=0.0, meas_noise=0.0)
+                     for t in ("linear", "mujoco")]  # fmt: skip
+        start = np.array([1.0, 1.0, 0.5, 0.3, -0.2, 0.4, 1.0, 0.5, 0.5, 0.3, 0.2])  # benign
+        readings = []
+        for s in scenarios:
+            world = make_truth(s)
+            world.reset(np.random.default_rng(4), start)
+            readings.append(world.step(np.array([2.0, -1.0, 0.0])))
+        errors[sensors] = np.abs(readings[0] - readings[1]) / (np.abs(readings[0]) + 1.0)
+    names = [OBS_NAMES[k] for k in SENSOR_SETS["com"]]
+    assert np.all(errors["com"] < 0.02), dict(zip(names, errors["com"].round(4), strict=True))
+    # The angle, its rates and the angular acceleration are the same sensors in both sets.
+    np.testing.assert_array_equal(errors["com"][[2, 5, 8]], errors["full"][[2, 5, 8]])
 
 
 @pytest.mark.parametrize("sensors", ["no-accel", "pose"])

@@ -64,17 +64,23 @@ class UnstableSimulation(ConfigError):
 
 
 # Observation index -> (sensor name, component), in the model's OBS_NAMES order.
-_OBSERVED = (
-    ("contact_pos", 0),
-    ("contact_pos", 1),
-    ("angle", 0),
-    ("contact_vel", 0),
-    ("contact_vel", 1),
-    ("angular_velocity", 0),
-    ("contact_acc", 0),
-    ("contact_acc", 1),
-    ("angular_acc", 2),
-)
+_OBSERVED = {
+    0: ("contact_pos", 0),
+    1: ("contact_pos", 1),
+    2: ("angle", 0),
+    3: ("contact_vel", 0),
+    4: ("contact_vel", 1),
+    5: ("angular_velocity", 0),
+    6: ("contact_acc", 0),
+    7: ("contact_acc", 1),
+    8: ("angular_acc", 2),
+    9: ("com_acc", 0),  # the centre of mass's (the authors' alpha_f, 11, is not physical)
+    10: ("com_acc", 1),
+    12: ("com_pos", 0),
+    13: ("com_pos", 1),
+    14: ("com_vel", 0),
+    15: ("com_vel", 1),
+}
 
 
 def build_model(scenario: Scenario) -> mujoco.MjModel:
@@ -127,8 +133,8 @@ class MujocoTruth:
         self._site = model.site(CONTACT_SITE).id
         self._pusher_geom = model.geom(PUSHER_GEOM).id
         self._observed = np.array(
-            [model.sensor(name).adr[0] + component for name, component in _OBSERVED]
-        )[list(scenario.channels)]
+            [model.sensor(_OBSERVED[k][0]).adr[0] + _OBSERVED[k][1] for k in scenario.channels]
+        )
         self._grip = self._pusher_joints = None  # the rigid grip's constraint; the pusher's dofs
         if scenario.mujoco_pusher_mass > 0:
             if scenario.mujoco_grip_timeconst == 0:
