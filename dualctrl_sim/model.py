@@ -103,11 +103,14 @@ REWARD_PRESETS: dict[str, tuple[float, float, float]] = {
 
 @dataclass(frozen=True)
 class RewardWeights:
-    """Weights of the negative weighted L1 reward on position, velocity and input."""
+    """Weights of the negative weighted L1 reward on position, velocity and input; the
+    angle's and the angular velocity's are ``angle_factor`` times the position's and the
+    velocity's (1: the paper's, one weight for both)."""
 
     position: float = REWARD_PRESETS["code"][0]
     velocity: float = REWARD_PRESETS["code"][1]
     input: float = REWARD_PRESETS["code"][2]
+    angle_factor: float = 1.0
 
     @classmethod
     def preset(cls, name: str) -> RewardWeights:
@@ -120,7 +123,9 @@ class RewardWeights:
 
     def state_vector(self) -> np.ndarray:
         """Per-component weights on the 6 physical states ``[p, p, theta, v, v, omega]``."""
-        return np.array([self.position] * 3 + [self.velocity] * 3)
+        position, velocity, factor = self.position, self.velocity, self.angle_factor
+        return np.array([position, position, factor * position, velocity, velocity,
+                         factor * velocity])  # fmt: skip
 
     def input_vector(self) -> np.ndarray:
         """Per-component weights on the 3 inputs."""

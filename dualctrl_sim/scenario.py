@@ -176,6 +176,22 @@ class Scenario:
         "friction_max): one for all, or one each; above the lower bound",
     )  # fmt: skip
     friction_max: float = setting(3.0, _POSITIVE, "friction is truncated from above at this value")
+    param_change_step: int = setting(
+        0, Integer(0, 1_000_000),
+        "the worlds multiply the true parameters by param_change_factor at the end of this "
+        "control step (1: the first; 0: never), a change the filter is not told of (a "
+        "payload picked up: the mass doubles); beyond the paper",
+    )  # fmt: skip
+    param_change_factor: float | tuple[float, ...] = setting(
+        1.0, PerComponent(N_PARAM, Real(0.0, 100.0), PARAM_NAMES),
+        "what param_change_step multiplies the true parameters by: one factor for all, or "
+        "one each ([2, 1, 1, 1, 1]: the mass doubles); truncated to the bounds after",
+    )  # fmt: skip
+    param_change_ramp: int = setting(
+        0, Integer(0, 1_000_000),
+        "spread the change over this many steps from param_change_step on, by an equal "
+        "factor each (0 or 1: at once)",
+    )  # fmt: skip
     param_prior_mean: float | tuple[float, ...] = setting(
         1.0, PerComponent(N_PARAM, Real(-MAX_INITIAL, MAX_INITIAL), PARAM_NAMES),
         "the mean of the parameters' prior N(mean, var), truncated (the filter's prior too): "
@@ -290,6 +306,12 @@ class Scenario:
     reward_input: float = setting(
         REWARD_PRESETS["code"][2], _NON_NEGATIVE, "reward weight on |input| (the code: 2.5)"
     )
+    reward_angle_factor: float = setting(
+        1.0, Real(0.0, 1e6),
+        "the angle's and the angular velocity's reward weights are this times the "
+        "position's and the velocity's (1: the paper's, one weight for both; beyond the "
+        "paper, e.g. a reorientation task that weighs the angle more)",
+    )  # fmt: skip
     ukf_alpha: float = setting(
         0.9, Real(0.0, 1.0, low_open=True), "the UKF's sigma-point spread alpha (Merwe)"
     )
@@ -579,7 +601,10 @@ class Scenario:
     @property
     def reward_weights(self) -> RewardWeights:
         """The reward weights as a RewardWeights object."""
-        return RewardWeights(self.reward_position, self.reward_velocity, self.reward_input)
+        return RewardWeights(
+            self.reward_position, self.reward_velocity, self.reward_input,
+            self.reward_angle_factor,
+        )  # fmt: skip
 
     @property
     def param_lower(self) -> np.ndarray:

@@ -137,3 +137,51 @@ def test_centre_of_mass_sensors_say_nothing_of_the_offset_without_a_push(kind):
         variances[sensors] = np.diag(belief.cov)[RB]
     assert np.all(variances["pose"] < 0.05)  # learnt from the pose alone
     assert np.all(variances["com-pose"] > 0.2)  # nothing learnt
+
+
+@pytest.mark.parametrize("truth", ["linear", "mujoco"])
+def test_a_payload_doubles_the_mass_at_its_step_only(truth):
+    s = Scenario(truth=truth, process_noise=0.0, param_change_step=4,
+                 param_change_factor=(2.0, 1.0, 1.0, 1.0, 1.0))  # fmt: skip
+    world = make_truth(s)
+    start = s.draw_initial_hyperstate(np.random.default_rng(0))
+    world.reset(np.random.default_rng(1), start)
+    masses = []
+    for _ in range(8):
+        world.step(np.array([0.5, 0.5, 0.0]))
+        masses.append(world.state()[N_STATE])
+    assert masses[:3] == [start[N_STATE]] * 3  # steps 1-3: as it started
+    assert masses[3:] == [pytest.approx(2 * start[N_STATE])] * 5  # from step 4 on: doubled
+    assert world.state()[N_STATE + 1 :].tolist() == pytest.approx(start[N_STATE + 1 :].tolist())
+
+
+def test_a_ramp_spreads_the_change_over_its_steps():
+    s = Scenario(process_noise=0.0, param_change_step=2, param_change_factor=4.0,
+                 param_change_ramp=2, param_upper_bound=100.0, friction_max=100.0)  # fmt: skip
+    world = make_truth(s)
+    start = s.draw_initial_hyperstate(np.random.default_rng(0))
+    world.reset(np.random.default_rng(1), start)
+    params = []
+    for _ in range(4):
+        world.step(np.zeros(3))
+        params.append(world.state()[N_STATE:])
+    np.testing.assert_allclose(params[0], start[N_STATE:])
+    np.testing.assert_allclose(params[1], 2 * start[N_STATE:])  # half the change, in log
+    np.testing.assert_allclose(params[2], 4 * start[N_STATE:])
+    np.testing.assert_allclose(params[3], 4 * start[N_STATE:])
+
+
+def test_the_angle_weight_reaches_the_episode_mpc_the_tree_and_the_env():
+    s = Scenario(reward_angle_factor=4.0)
+    weights = s.reward_weights.state_vector()
+    assert weights.tolist() == [50.0, 50.0, 200.0, 0.3, 0.3, pytest.approx(1.2)]
+    problem = BoxPushProblem(s)
+    estimate = np.concatenate([np.zeros(N_STATE), np.ones(5)])
+    assert problem.linear_model(estimate).state_weights.tolist() == weights.tolist()
+    mean = np.zeros(11)
+    mean[2] = 1.0  # one radian off, nothing else
+    assert problem.reward(GaussianBelief(mean, np.eye(11)), np.zeros(3)) == -200.0
+    env = make_env(reward_angle_factor=4.0, steps=1)
+    env.reset(seed=0)
+    assert env._state_w.tolist() == weights.tolist()
+    env.close()

@@ -1,13 +1,13 @@
 """The paper's own model as the world: its dynamics stepped by the scenario's discretisation
-(Euler or zero-order hold), with process noise on all 11 hyperstate components and
-truncated parameters."""
+(Euler or zero-order hold), with process noise on all 11 hyperstate components, truncated
+parameters and the scenario's scheduled change of them."""
 
 from __future__ import annotations
 
 import numpy as np
 
 from dualctrl_sim.model import discretisation_flag, h_compiled, step_compiled
-from dualctrl_sim.noise import HyperstateNoise
+from dualctrl_sim.noise import HyperstateNoise, ParameterSchedule
 from dualctrl_sim.scenario import Scenario
 
 
@@ -20,6 +20,8 @@ class LinearTruth:
         self._dt = scenario.dt
         self._discretisation = discretisation_flag(scenario.discretisation)
         self._noise = HyperstateNoise.of_truth(scenario)
+        self._schedule = ParameterSchedule.of_truth(scenario)
+        self._steps = 0
         self._meas_std = np.sqrt(scenario.meas_noise)
         self._channels = np.array(scenario.channels)
         self._before = scenario.measurement_timing == "before"
@@ -33,6 +35,7 @@ class LinearTruth:
         self._rng = rng
         self._sensor_rng = rng.spawn(1)[0]
         self._xi = np.array(initial, dtype=float)
+        self._steps = 0
 
     def step(self, u: np.ndarray) -> np.ndarray:
         """One control period; the measured channels of ``h(xi', u)``, the new state's
@@ -41,7 +44,8 @@ class LinearTruth:
         if self._before:
             z = h_compiled(self._xi, u)[self._channels]
         stepped = step_compiled(self._xi, u, self._dt, self._discretisation)
-        self._xi = self._noise.perturb(stepped, self._rng)
+        self._steps += 1
+        self._xi = self._schedule.apply(self._noise.perturb(stepped, self._rng), self._steps)
         if not self._before:
             z = h_compiled(self._xi, u)[self._channels]
         if self._meas_std > 0.0:

@@ -20,7 +20,7 @@ import mujoco
 import numpy as np
 
 from dualctrl_sim.model import MU, N_HYPER, OM, PX, PY, RBX, RBY, TH, VX, VY, J, M
-from dualctrl_sim.noise import HyperstateNoise
+from dualctrl_sim.noise import HyperstateNoise, ParameterSchedule
 from dualctrl_sim.scenario import ConfigError, Scenario
 from dualctrl_sim.scene import (
     BOX_BODY,
@@ -119,6 +119,7 @@ class MujocoTruth:
         self.data = mujoco.MjData(self.model)
         self._substeps = scenario.mujoco_substeps
         self._noise = HyperstateNoise.of_truth(scenario)
+        self._schedule = ParameterSchedule.of_truth(scenario)
         self._meas_std = math.sqrt(scenario.meas_noise)
         self._bias = scenario.mujoco_sensor_bias
         self._push_only = scenario.mujoco_push_only
@@ -170,7 +171,7 @@ class MujocoTruth:
         with _mujoco_warnings() as messages:
             mujoco.mj_step(self.model, self.data, nstep=self._substeps)
         self._check_stable(messages)
-        self._write(self._noise.perturb(self.state(), self._rng))
+        self._write(self._schedule.apply(self._noise.perturb(self.state(), self._rng), self._steps))
         mujoco.mj_forward(self.model, self.data)
         if not self._before:
             z = self.data.sensordata[self._observed] + self._bias
