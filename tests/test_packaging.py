@@ -2,6 +2,7 @@
 ``dualctrl_sim.assets``) and the licence, and runs a MuJoCo episode with a video from outside
 the source tree, importing nothing from it."""
 
+import json
 import os
 import shutil
 import subprocess
@@ -99,3 +100,28 @@ def test_installed_console_script_runs_a_mujoco_episode_with_a_video(installed, 
     assert in_install(target, lines[-1].removeprefix("scene "))
     assert (out / "summary.json").is_file()
     assert iio.imread(out / "episode.mp4", plugin="FFMPEG").shape == (4, 480, 640, 3)
+
+
+@pytest.mark.slow  # a cold compile of the MCTS decision in the installed copy, about a minute
+def test_an_install_caches_its_kernels_outside_its_own_folder(installed, tmp_path):
+    """The compile cache of a non-editable install lives in the user's cache folder
+    (``DUALCTRL_CACHE_DIR`` here), never in the install, so a read-only install directory
+    caches too: a second process compiles nothing, the tree search included."""
+    target, env = installed
+    env = env | {"DUALCTRL_CACHE_DIR": str(tmp_path / "cache")}
+    env.pop("NUMBA_CACHE_DIR", None)
+    child = (
+        "import json; from dualctrl_sim.bench_compile import first_uses; "
+        "print(json.dumps(first_uses(['mcts'])))"
+    )
+    uses = []
+    for _ in range(2):
+        p = subprocess.run([sys.executable, "-c", child], cwd=tmp_path, env=env,
+                           capture_output=True, text=True, timeout=900)  # fmt: skip
+        assert p.returncode == 0, p.stderr
+        uses.append(json.loads(p.stdout.splitlines()[-1])["mcts"])
+    assert uses[0]["compiled"] > 0 and uses[1]["compiled"] == 0
+    assert uses[1]["result"] == uses[0]["result"]
+    written = [p for p in target.rglob("*") if p.suffix in (".nbi", ".nbc")]
+    assert not written, f"the install was written to: {written[:3]}"
+    assert list((tmp_path / "cache").glob("numba-*/specialised/*.py"))
