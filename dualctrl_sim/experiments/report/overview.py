@@ -19,8 +19,9 @@ from dualctrl_sim.experiments.report.base import (
 from dualctrl_sim.scenario import SCENARIO_OPTIONS, Scenario
 
 COMPILE_NOTE = (
-    "Each worker's first tree-search decision (mcts, qmdp) includes about 10 s of Numba "
-    "compilation, which is the top of those planners' ranges."
+    "Each worker's first decision of a planner includes loading its compiled kernels from "
+    "numba's cache (a fraction of a second), or compiling them where the cache was cold "
+    "(10-20 s for a tree search), which is the top of the planners' ranges."
 )
 
 
