@@ -19,6 +19,7 @@ location when the function is decorated, so the package's ``__init__`` calls
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import os
 import shutil
@@ -31,8 +32,10 @@ KEEP = 3  # cache folders kept: the newest, by the time they were made
 PACKAGES = ("dualctrl_sim", "planners")
 
 
+@functools.cache
 def source_hash() -> str:
-    """A hash of every ``.py`` file of the two packages (names and contents)."""
+    """A hash of every ``.py`` file of the two packages (names and contents), read once a
+    process."""
     here = Path(__file__).resolve().parent.parent
     digest = hashlib.sha256()
     for package in PACKAGES:

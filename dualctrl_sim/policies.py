@@ -6,6 +6,7 @@ from __future__ import annotations
 import importlib
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -132,32 +133,30 @@ def _counted(name: str, counts: np.ndarray) -> dict[str, Callable[[], int]]:
     return {f"{name}s": lambda: int(counts[0]), f"{name}_failures": lambda: int(counts[1])}
 
 
-def _rollout(problem: BoxPushProblem) -> RolloutPlanner:
-    """The rollout planner over certainty-equivalent MPC (at the belief mean), its rollouts
-    ended by the MPC plan's value."""
+def _over_ce_mpc(
+    problem: BoxPushProblem, kind: type, settings: Any, value_name: str
+) -> RolloutPlanner | DualMPCPlanner:
+    """A planner of ``kind`` over certainty-equivalent MPC at the belief mean, valuing a
+    belief by the MPC plan's value at its mean (counted as ``value_name``)."""
     scenario, model = problem.scenario, problem.tree_model()
-    settings = scenario.rollout_settings()
     base = mpc_mean_actions(N_STATE, N_INPUT, scenario.mpc_horizon)
-    tail = mpc_plan_value(model, N_STATE, N_INPUT, scenario.mpc_horizon, settings.discount)
-    planner = RolloutPlanner(model, base, tail, settings)
+    value = mpc_plan_value(model, N_STATE, N_INPUT, scenario.mpc_horizon, settings.discount)
+    planner = kind(model, base, value, settings)
     planner.counters = _counted("mpc_step", base.params[-1]) | _counted(
-        "tail_plan", tail.params[-1]
+        value_name, value.params[-1]
     )
     return planner
+
+
+def _rollout(problem: BoxPushProblem) -> RolloutPlanner:
+    """The rollout planner over certainty-equivalent MPC, its rollouts ended by the MPC
+    plan's value."""
+    return _over_ce_mpc(problem, RolloutPlanner, problem.scenario.rollout_settings(), "tail_plan")
 
 
 def _dual_mpc(problem: BoxPushProblem) -> DualMPCPlanner:
-    """The explicit dual MPC over certainty-equivalent MPC (at the belief mean), valuing a
-    belief by the MPC plan's value at its mean."""
-    scenario, model = problem.scenario, problem.tree_model()
-    settings = scenario.dual_mpc_settings()
-    base = mpc_mean_actions(N_STATE, N_INPUT, scenario.mpc_horizon)
-    value = mpc_plan_value(model, N_STATE, N_INPUT, scenario.mpc_horizon, settings.discount)
-    planner = DualMPCPlanner(model, base, value, settings)
-    planner.counters = _counted("mpc_step", base.params[-1]) | _counted(
-        "value_plan", value.params[-1]
-    )
-    return planner
+    """The explicit dual MPC over certainty-equivalent MPC."""
+    return _over_ce_mpc(problem, DualMPCPlanner, problem.scenario.dual_mpc_settings(), "value_plan")
 
 
 def _bounding(problem: BoxPushProblem, candidates: Plugin) -> Plugin:

@@ -887,16 +887,13 @@ def _validate(s: Scenario) -> None:
             "estimator 'ekf' has the Jacobians of the Euler step only; use discretisation "
             "'euler' or another estimator"
         )
-    if s.rollout_uniform >= s.rollout_candidates:
-        raise ConfigError(
-            f"rollout_uniform: must be below rollout_candidates ({s.rollout_candidates}: one "
-            f"candidate is the CE-MPC input), got {s.rollout_uniform}"
-        )
-    if s.dual_uniform >= s.dual_candidates:
-        raise ConfigError(
-            f"dual_uniform: must be below dual_candidates ({s.dual_candidates}: one "
-            f"candidate is the CE-MPC input), got {s.dual_uniform}"
-        )
+    for planner in ("rollout", "dual"):  # the planners over CE-MPC's candidates
+        uniform, count = getattr(s, f"{planner}_uniform"), getattr(s, f"{planner}_candidates")
+        if uniform >= count:
+            raise ConfigError(
+                f"{planner}_uniform: must be below {planner}_candidates ({count}: one "
+                f"candidate is the CE-MPC input), got {uniform}"
+            )
     try:
         s.search_settings()
         s.rollout_settings()

@@ -45,7 +45,8 @@ from typing import Any
 import numba
 import numpy as np
 
-from planners.base import GaussianBelief, ModelValues, Plugin, TreeModel, TreeStatistics
+from planners.base import GaussianBelief, ModelValues, Plugin, TreeModel
+from planners.rollout import candidate_statistics, check_candidates, draw_candidates_into
 from planners.specialise import require_compiled, require_plugin, specialise, template
 
 
@@ -63,17 +64,9 @@ class DualMPCSettings:
     weight: float = 1.0
 
     def __post_init__(self) -> None:
-        if self.candidates < 1:
-            raise ValueError(f"candidates: must be at least 1, got {self.candidates}")
-        if not 0 <= self.uniform < self.candidates:
-            raise ValueError(
-                f"uniform: must be in [0, candidates - 1] (one candidate is the base "
-                f"policy's), got {self.uniform}"
-            )
-        for name in ("perturbation", "weight"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value >= 0):
-                raise ValueError(f"{name}: must be a non-negative number, got {value}")
+        check_candidates(self.candidates, self.uniform, self.perturbation)
+        if not (math.isfinite(self.weight) and self.weight >= 0):
+            raise ValueError(f"weight: must be a non-negative number, got {self.weight}")
         if not 0 < self.discount < 1:
             raise ValueError(f"discount: must be in (0, 1), got {self.discount}")
 
@@ -87,24 +80,19 @@ def decide(
     into ``spread`` and each candidate's score into ``scores``, columns: the score, the CE
     part ``R + discount V`` and the information penalty."""
     count, uniform, perturbation, discount, weight = settings
-    low, high = model.u_low, model.u_high
     candidates[0] = base(base_params, model, mean, cov, rng)
-    for k in range(1, count):
-        if k <= count - 1 - uniform:
-            u = candidates[0] + perturbation * 0.5 * (high - low) * rng.standard_normal(low.size)
-        else:
-            u = low + (high - low) * rng.random(low.size)
-        candidates[k] = np.minimum(np.maximum(u, low), high)
+    draw_candidates_into(candidates, model.u_low, model.u_high, uniform, perturbation, rng)
     centre = value(value_params, model, mean, cov, 0, rng)
+    shifted = mean.copy()
     for k in range(mean.size):
         spread[k] = 0.0
         if cov[k, k] > 0.0:
             sigma = math.sqrt(cov[k, k])
-            shifted = mean.copy()
             shifted[k] = mean[k] + sigma
             up = value(value_params, model, shifted, cov, 0, rng)
             shifted[k] = mean[k] - sigma
             down = value(value_params, model, shifted, cov, 0, rng)
+            shifted[k] = mean[k]
             spread[k] = abs(up - 2.0 * centre + down)
     quiet = np.zeros(model.noise_size)  # the predicted observation: every draw zero
     for j in range(count):
@@ -173,17 +161,8 @@ class DualMPCPlanner:
         self._kernel(*arguments)
         elapsed = time.perf_counter() - start
         chosen = int(np.argmax(scores[:, 0]))  # the first of equals: CE-MPC's own among them
-        stats = TreeStatistics(
-            iterations=s.candidates,
-            belief_nodes=1,
-            action_nodes=s.candidates,
-            max_depth=1,
-            search_time_s=elapsed,
-            root_actions=candidates.copy(),
-            root_n=np.ones(s.candidates, dtype=np.int64),
-            root_q=scores[:, 0].copy(),
-            chosen=chosen,
-        )
+        visits = np.ones(s.candidates, dtype=np.int64)
+        stats = candidate_statistics(candidates, visits, scores[:, 0], chosen, 1, elapsed)
         info: dict[str, Any] = {
             "tree": stats,
             "search_time_ms": 1e3 * elapsed,

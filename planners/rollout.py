@@ -26,6 +26,7 @@ from typing import Any
 
 import numba
 import numpy as np
+from numba import njit
 
 from planners.base import GaussianBelief, ModelValues, Plugin, TreeModel, TreeStatistics
 from planners.specialise import require_compiled, require_plugin, specialise, template
@@ -50,22 +51,61 @@ class RolloutSettings:
     confidence: float = 2.0
 
     def __post_init__(self) -> None:
-        for name in ("candidates", "samples", "horizon"):
+        check_candidates(self.candidates, self.uniform, self.perturbation)
+        for name in ("samples", "horizon"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name}: must be at least 1, got {getattr(self, name)}")
-        if not 0 <= self.uniform < self.candidates:
-            raise ValueError(
-                f"uniform: must be in [0, candidates - 1] (one candidate is the base "
-                f"policy's), got {self.uniform}"
-            )
-        if not (math.isfinite(self.perturbation) and self.perturbation >= 0):
-            raise ValueError(
-                f"perturbation: must be a non-negative number, got {self.perturbation}"
-            )
         if not 0 < self.discount < 1:
             raise ValueError(f"discount: must be in (0, 1), got {self.discount}")
         if not (math.isfinite(self.confidence) and self.confidence >= 0):
             raise ValueError(f"confidence: must be non-negative, got {self.confidence}")
+
+
+def check_candidates(candidates: int, uniform: int, perturbation: float) -> None:
+    """ValueError unless the candidates' settings make sense: at least one candidate, fewer
+    uniform draws than candidates (one is the base policy's), a non-negative perturbation."""
+    if candidates < 1:
+        raise ValueError(f"candidates: must be at least 1, got {candidates}")
+    if not 0 <= uniform < candidates:
+        raise ValueError(
+            f"uniform: must be in [0, candidates - 1] (one candidate is the base "
+            f"policy's), got {uniform}"
+        )
+    if not (math.isfinite(perturbation) and perturbation >= 0):
+        raise ValueError(f"perturbation: must be a non-negative number, got {perturbation}")
+
+
+@njit(cache=True)
+def draw_candidates_into(candidates, low, high, uniform, perturbation, rng):
+    """Candidates 1 on, beside the base policy's input in ``candidates[0]``: Gaussian
+    perturbations of it (``perturbation`` times the box's half-width), then ``uniform``
+    uniform draws from the box, each clipped to the box."""
+    count = candidates.shape[0]
+    for k in range(1, count):
+        if k <= count - 1 - uniform:
+            u = candidates[0] + perturbation * 0.5 * (high - low) * rng.standard_normal(low.size)
+        else:
+            u = low + (high - low) * rng.random(low.size)
+        candidates[k] = np.minimum(np.maximum(u, low), high)
+
+
+def candidate_statistics(
+    candidates: np.ndarray, visits: np.ndarray, scores: np.ndarray, chosen: int, depth: int,
+    elapsed: float,
+) -> TreeStatistics:  # fmt: skip
+    """A decision over candidate first inputs as a one-level tree: the candidates as the
+    root's actions, with their visits and scores (so recordings draw them as a root)."""
+    return TreeStatistics(
+        iterations=int(visits.sum()),
+        belief_nodes=1,
+        action_nodes=candidates.shape[0],
+        max_depth=depth,
+        search_time_s=elapsed,
+        root_actions=candidates.copy(),
+        root_n=visits,
+        root_q=scores.copy(),
+        chosen=chosen,
+    )
 
 
 @template
@@ -76,14 +116,8 @@ def decide(
     """Draw the candidates into ``candidates`` and the discounted return of each of their
     rollouts into ``returns`` (candidates x samples)."""
     count, uniform, perturbation, samples, horizon, discount = settings
-    low, high = model.u_low, model.u_high
     candidates[0] = base(base_params, model, mean, cov, rng)
-    for k in range(1, count):
-        if k <= count - 1 - uniform:
-            u = candidates[0] + perturbation * 0.5 * (high - low) * rng.standard_normal(low.size)
-        else:
-            u = low + (high - low) * rng.random(low.size)
-        candidates[k] = np.minimum(np.maximum(u, low), high)
+    draw_candidates_into(candidates, model.u_low, model.u_high, uniform, perturbation, rng)
     normals = rng.standard_normal((samples, horizon, model.noise_size))
     for k in range(count):
         for m in range(samples):
@@ -152,19 +186,10 @@ class RolloutPlanner:
         start = time.perf_counter()
         self._kernel(*arguments)
         elapsed = time.perf_counter() - start
-        scores = returns.mean(axis=1)
         chosen = _choice(returns, s.confidence)
-        stats = TreeStatistics(
-            iterations=s.candidates * s.samples,
-            belief_nodes=1,
-            action_nodes=s.candidates,
-            max_depth=s.horizon,
-            search_time_s=elapsed,
-            root_actions=candidates.copy(),
-            root_n=np.full(s.candidates, s.samples),
-            root_q=scores.copy(),
-            chosen=chosen,
-        )
+        visits = np.full(s.candidates, s.samples)
+        stats = candidate_statistics(candidates, visits, returns.mean(axis=1), chosen,
+                                     s.horizon, elapsed)  # fmt: skip
         info: dict[str, Any] = {
             "tree": stats,
             "search_time_ms": 1e3 * elapsed,
