@@ -525,6 +525,12 @@ class Scenario:
         "dual MPC's discount of the CE value after the first step",
         option="dual_discount", group="dual",
     )  # fmt: skip
+    dual_rollout_depth: int = setting(
+        DualMPCSettings.rollout_depth, Integer(0, 1000),
+        "closed-loop CE-MPC steps (with the predicted observation) after each of dual MPC's "
+        "candidates, before the CE plan's value (0: the value right after the candidate)",
+        option="dual_rollout_depth", group="dual",
+    )  # fmt: skip
     # The MuJoCo world: its scene and its mismatch knobs (each off by default, which is the
     # paper's physics; docs/FIDELITY.md).
     mujoco_scene: str = setting(
@@ -591,6 +597,7 @@ class Scenario:
             perturbation=self.dual_perturbation,
             discount=self.dual_discount,
             weight=self.dual_weight,
+            rollout_depth=self.dual_rollout_depth,
         )
 
     def __post_init__(self) -> None:

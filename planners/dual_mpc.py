@@ -6,15 +6,21 @@ At each decision ``K`` candidate first inputs are drawn, as the rollout planner 
 perturbations of it, and uniform draws from the input box. Each candidate ``u`` is scored
 by
 
-    J(u) = R(b, u) + discount V(m'(u)) - weight * sum_k s_k P'_kk(u) / P_kk
+    J(u) = C(u) - weight * sum_k s_k P'_kk(u) / P_kk,
+    C(u) = R(b, u) + sum_{d=1..D} discount^d R(b_d, pi(b_d)) + discount^(D+1) V(b_(D+1))
 
 - ``m'(u)`` and ``P'(u)`` are the belief after ``u`` with the observation the filter
   predicts (the problem's generative model with every random draw zero: the belief's mean
   stepped without process noise and observed without sensor noise). The covariance of a
   Gaussian filter's update does not depend on the measured value, so ``P'(u)`` is exactly
   the covariance the filter will hold after ``u``, whatever is observed.
-- ``V`` is the value of the certainty-equivalent plan from a belief's mean (a leaf-value
-  plug-in, e.g. :func:`planners.leaf_values.mpc_plan_value`).
+- ``C(u)`` is the CE return of ``u``: the first step, then ``D`` closed-loop steps of the
+  base policy ``pi`` (CE-MPC at each belief's mean), each belief ``b_d`` stepped with the
+  predicted observation, then ``V``, the value of the certainty-equivalent plan from a
+  belief's mean (a leaf-value plug-in, e.g. :func:`planners.leaf_values.mpc_plan_value`).
+  The closed-loop steps are there because the plan's value alone is a critic that a choice
+  among many candidates exploits: told the parameters, picking the best of random
+  candidates by ``R + discount V`` loses to CE-MPC itself (docs/dual_conditions.md).
 - ``s_k = |V(m + sigma_k e_k) - 2 V(m) + V(m - sigma_k e_k)|`` is how much that value moves
   over one standard deviation of the current belief along component ``k``, at second
   order: the spread of the value that uncertainty about ``k`` leaves open. Second order,
@@ -55,16 +61,20 @@ class DualMPCSettings:
     """How many candidates (``candidates``, the base policy's input among them, ``uniform``
     of them uniform draws from the box, the rest perturbations of the base input with a
     standard deviation of ``perturbation`` times the box's half-width), the ``discount`` of
-    the value after the first step, and the information term's ``weight``."""
+    the return after the first step, the ``rollout_depth`` ``D`` of closed-loop base-policy
+    steps before the value, and the information term's ``weight``."""
 
     candidates: int = 16
     uniform: int = 6
     perturbation: float = 0.3
     discount: float = 0.99
-    weight: float = 1.0
+    weight: float = 0.3
+    rollout_depth: int = 9
 
     def __post_init__(self) -> None:
         check_candidates(self.candidates, self.uniform, self.perturbation)
+        if self.rollout_depth < 0:
+            raise ValueError(f"rollout_depth: must be non-negative, got {self.rollout_depth}")
         if not (math.isfinite(self.weight) and self.weight >= 0):
             raise ValueError(f"weight: must be a non-negative number, got {self.weight}")
         if not 0 < self.discount < 1:
@@ -78,8 +88,8 @@ def decide(
 ):  # fmt: skip
     """Draw the candidates into ``candidates``, the value's spread along each component
     into ``spread`` and each candidate's score into ``scores``, columns: the score, the CE
-    part ``R + discount V`` and the information penalty."""
-    count, uniform, perturbation, discount, weight = settings
+    part ``C`` and the information penalty."""
+    count, uniform, perturbation, discount, weight, depth = settings
     candidates[0] = base(base_params, model, mean, cov, rng)
     draw_candidates_into(candidates, model.u_low, model.u_high, uniform, perturbation, rng)
     centre = value(value_params, model, mean, cov, 0, rng)
@@ -97,7 +107,15 @@ def decide(
     quiet = np.zeros(model.noise_size)  # the predicted observation: every draw zero
     for j in range(count):
         new_mean, new_cov, reward = model.generate(model.data, mean, cov, candidates[j], quiet)
-        ce = reward + discount * value(value_params, model, new_mean, new_cov, 0, rng)
+        ce, weight_d, m, p = reward, discount, new_mean, new_cov
+        for _ in range(depth):
+            if model.is_terminal(model.data, m, p):
+                break
+            u = base(base_params, model, m, p, rng)
+            m, p, r = model.generate(model.data, m, p, u, quiet)
+            ce += weight_d * r
+            weight_d *= discount
+        ce += weight_d * value(value_params, model, m, p, 0, rng)
         penalty = 0.0
         for k in range(mean.size):
             if spread[k] > 0.0:
@@ -149,7 +167,7 @@ class DualMPCPlanner:
         scores = np.empty((s.candidates, 3))
         spread = np.empty(mean.size)
         compiled = (s.candidates, s.uniform, float(s.perturbation), float(s.discount),
-                    float(s.weight))  # fmt: skip
+                    float(s.weight), s.rollout_depth)  # fmt: skip
         arguments = (ModelValues.of(self.model), self.base.params, self.value.params, mean, cov,
                      compiled, rng, candidates, scores, spread)  # fmt: skip
         if self._kernel is None:  # compile (or load) before the clock starts

@@ -64,7 +64,8 @@ def test_dual_mpc_decisions_are_reproducible_and_report_their_candidates():
 
 @pytest.mark.parametrize(
     "kwargs", [{"candidates": 0}, {"uniform": 16}, {"perturbation": -1.0},
-               {"weight": math.nan}, {"weight": -1.0}, {"discount": 1.0}],
+               {"weight": math.nan}, {"weight": -1.0}, {"discount": 1.0},
+               {"rollout_depth": -1}],
 )  # fmt: skip
 def test_dual_mpc_settings_are_validated(kwargs):
     with pytest.raises(ValueError):
@@ -75,6 +76,7 @@ def test_dual_mpc_runs_on_the_push_and_counts_its_plans():
     scenario = Scenario(steps=3, dual_candidates=6, dual_uniform=2)
     result = run_episode(scenario, build_policy("dual-mpc", scenario))
     assert np.all(np.isfinite(result.action)) and np.all(np.abs(result.action) <= 5.0)
-    # 6 candidates and 23 shifted means (1 + 2 x 11 components) valued a decision.
+    # 6 candidates and 23 shifted means (1 + 2 x 11 components) valued a decision; CE-MPC
+    # planned its own input and each candidate's closed-loop steps.
     assert result.planner_info[0]["value_plans"] == 6 + 1 + 2 * 11
-    assert result.planner_info[0]["mpc_steps"] == 1
+    assert result.planner_info[0]["mpc_steps"] == 1 + 6 * scenario.dual_rollout_depth
