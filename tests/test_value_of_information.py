@@ -12,6 +12,7 @@ from matplotlib.image import imread
 
 from dualctrl_sim.experiments.report import write_report
 from dualctrl_sim.experiments.report.margin import share_interval
+from dualctrl_sim.experiments.report.margin_axes import graded_axes
 from dualctrl_sim.experiments.spec import load_spec
 from dualctrl_sim.experiments.store import ResultsStore
 from dualctrl_sim.experiments.sweep import run_sweep
@@ -42,7 +43,7 @@ mpc_horizon = 20
 name = "full"
 
 [[conditions]]
-name = "pose"
+name = "full,sensors=pose"
 sensors = "pose"
 meas_noise = 1e-4
 filter_meas_noise = 1e-4
@@ -133,7 +134,8 @@ def test_a_sweep_with_a_variant_reports_the_share_each_planner_recovers(report):
     assert imread(paths["margin_voi-tiny"]).shape[2] in (3, 4)
     with paths["margin_csv_voi-tiny"].open(newline="") as fh:
         rows = {(r["condition"], r["planner"]): r for r in csv.DictReader(fh)}
-    assert set(rows) == {(c, p) for c in ("full", "pose") for p in ("mpc-param-oracle", "mpc-long")}
+    conditions = ("full", "full,sensors=pose")
+    assert set(rows) == {(c, p) for c in conditions for p in ("mpc-param-oracle", "mpc-long")}
     by = {(e["condition"], e["planner"], e["trial"]): e["total_reward"] for e in episodes}
     for (condition, planner), row in rows.items():
         d = [by[condition, planner, k] - by[condition, "mpc", k] for k in range(4)]
@@ -143,6 +145,23 @@ def test_a_sweep_with_a_variant_reports_the_share_each_planner_recovers(report):
         assert int(row["wins"]) == sum(x > 0 for x in d)
         has_param_share = planner != "mpc-param-oracle"
         assert math.isfinite(float(row["param_share"] or "nan")) == has_param_share
+
+
+def test_the_graded_conditions_are_drawn_along_their_axis(report):
+    paths, _ = report
+    assert f"]({paths['margin_axes_voi-tiny'].name})" in paths["report"].read_text()
+    assert imread(paths["margin_axes_voi-tiny"]).shape[2] in (3, 4)
+
+
+def test_a_grade_is_named_after_its_base_and_its_axis():
+    names = ["reorient", "reorient,torque=1", "paper,jump", "reorient,q=1e-4",
+             "reorient,torque=5", "other,torque=1", "reorient,=3"]  # fmt: skip
+    assert graded_axes(names) == {
+        "reorient,torque": [("reorient", "reorient"), ("1", "reorient,torque=1"),
+                            ("5", "reorient,torque=5")],
+        "reorient,q": [("reorient", "reorient"), ("1e-4", "reorient,q=1e-4")],
+    }  # fmt: skip
+    assert graded_axes(["paper", "paper,jump"]) == {}
 
 
 def test_the_rollout_planners_candidates_and_scores_are_in_its_recording(tmp_path):

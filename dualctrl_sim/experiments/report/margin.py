@@ -170,8 +170,11 @@ def _interval(share: float, low: float, high: float) -> str:
     return "" if np.isnan(share) else f"{share:.2f} [{low:.2f}, {high:.2f}]"
 
 
-def margin_section(sweep: Sweep, rows: list[Recovered], figure: str) -> list[str]:
-    """The section's Markdown: the figure and a table of every (condition, planner)."""
+def margin_section(
+    sweep: Sweep, rows: list[Recovered], figure: str, along: str | None = None
+) -> list[str]:
+    """The section's Markdown: the figure, the figure ``along`` the graded axes where the
+    sweep grades any, and a table of every (condition, planner)."""
     beats = sorted({f"{r.planner} ({r.condition})" for r in rows if r.verdict == "beats CE-MPC"})
     summary = (
         "No planner beats CE-MPC in any condition (no interval lies above zero)."
@@ -193,11 +196,17 @@ def margin_section(sweep: Sweep, rows: list[Recovered], figure: str) -> list[str
                       "" if np.isnan(r.param_margin) else f"{r.param_margin:+.0f}"]  # fmt: skip
         table_rows.append(cells)
     table = markdown_table(header, table_rows)
+    graded = [] if along is None else [
+        "Along each graded axis (a condition `BASE,AXIS=VALUE` is `BASE` with one thing "
+        "changed), the base first:",
+        f"![share along each graded axis]({along})",
+    ]  # fmt: skip
     return [
         f"### {sweep.spec['name']}: the share of the oracle's margin recovered",
         "Per condition, on paired trials: `median(J_p - J_mpc) / median(J_oracle - J_mpc)` "
         f"with a paired-bootstrap 95% interval ({BOOTSTRAP} resamples of the trials); 0 is "
         "certainty-equivalent MPC, 1 the oracle (which also sees the true state). " + summary,
         f"![share of the oracle margin]({figure})",
+        *graded,
         table,
     ]

@@ -38,6 +38,7 @@ from dualctrl_sim.experiments.report.margin import (
     margin_section,
     recovered,
 )
+from dualctrl_sim.experiments.report.margin_axes import axes_figure
 from dualctrl_sim.experiments.report.overview import (
     counts_table,
     decision_figure,
@@ -117,6 +118,11 @@ def write_report(db_path: str | Path, out_dir: str | Path) -> dict[str, Path]:
             paths[f"margin_{sweep.slug}"] = save_png(
                 margin_figure(sweep, rows), out / f"margin_{sweep.slug}.png"
             )
+            along = axes_figure(sweep, rows)
+            if along is not None:
+                paths[f"margin_axes_{sweep.slug}"] = save_png(
+                    along, out / f"margin_axes_{sweep.slug}.png"
+                )
             paths[f"margin_csv_{sweep.slug}"] = write_csv(
                 out / f"margin_{sweep.slug}.csv", MARGIN_CSV, margin_csv_rows(rows)
             )
@@ -179,7 +185,10 @@ def _markdown(
             parts += bounding_section(sweep, paper["tables"]["bounding"])
         if sweep.slug in margins:
             figure = paths[f"margin_{sweep.slug}"].name
-            parts += margin_section(sweep, margins[sweep.slug], figure)
+            along = paths.get(f"margin_axes_{sweep.slug}")
+            parts += margin_section(
+                sweep, margins[sweep.slug], figure, along.name if along else None
+            )
     parts += tuning_parts
     if sweeps:
         parts += decision_section(decisions, paths["decision_time"].name)
