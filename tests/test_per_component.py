@@ -1,7 +1,11 @@
 """Per-input bounds and per-parameter priors and bounds reach every component: the truths,
 each estimator, MPC, the tree search, the rollout planner and the dual MPC, the
-Gymnasium spaces and the MuJoCo world. The settings of the classic dual-control situation:
-push only (the torque's bound 0) and a contact offset whose sign is unknown."""
+Gymnasium spaces and the MuJoCo world, each group read through its one home. The settings
+of the classic dual-control situation: push only (the torque's bound 0) and a contact
+offset whose sign is unknown."""
+
+import re
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -185,3 +189,33 @@ def test_the_angle_weight_reaches_the_episode_mpc_the_tree_and_the_env():
     env.reset(seed=0)
     assert env._state_w.tolist() == weights.tolist()
     env.close()
+
+
+# The raw fields of each group, and the one home (a Scenario property) that hands it down.
+GROUPS = {
+    "u_max": "u_bound",
+    "param_prior_mean": "param_prior",
+    "param_prior_var": "param_prior",
+    "param_lower_bound": "param_lower",
+    "param_upper_bound": "param_upper",
+    "sensors": "channels",
+    "reward_position": "reward_weights",
+    "reward_velocity": "reward_weights",
+    "reward_input": "reward_weights",
+    "reward_angle_factor": "reward_weights",
+}
+
+
+def test_each_group_of_settings_is_read_through_its_one_home():
+    root = Path(__file__).parents[1]
+    raw = re.compile(r"\b(?:scenario|s|sc)\.(" + "|".join(GROUPS) + r")\b(?!\s*=)")
+    readers = {}
+    for path in [*root.glob("dualctrl_sim/**/*.py"), *root.glob("planners/**/*.py")]:
+        if path.name == "scenario.py":
+            continue
+        # A message may name a field; code reads the group's home.
+        for line in path.read_text().splitlines():
+            for field in raw.findall(line):
+                if not re.search(r"\{" + r"[^}]*\." + field, line):
+                    readers.setdefault(f"{path.relative_to(root)}", set()).add(field)
+    assert readers == {}, {k: {f: GROUPS[f] for f in v} for k, v in readers.items()}
