@@ -200,7 +200,7 @@ def estimator_benchmarks(
     iterations), the EKF (``ekf_us``) and the particle filter (``pf_us``, at the scenario's
     particles, its cloud carried from one step to the next, its random draws included), on
     the UKF benchmark's belief, input and observation."""
-    from dualctrl_sim.estimators import make_estimator
+    from dualctrl_sim.estimators.factory import make_estimator
 
     out = {}
     for kind in ("iukf", "ekf"):

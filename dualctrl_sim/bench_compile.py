@@ -69,7 +69,7 @@ def _first_use(key: str, scenario: Scenario, belief, initial, rngs) -> object:
     """What the first use of ``key`` returns (see :func:`first_uses`)."""
     import numpy as np
 
-    from dualctrl_sim.estimators import make_estimator
+    from dualctrl_sim.estimators.factory import make_estimator
     from dualctrl_sim.policies import build_policy
     from dualctrl_sim.problem import BoxPushProblem
 

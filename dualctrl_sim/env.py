@@ -39,7 +39,7 @@ import gymnasium
 import numpy as np
 
 from dualctrl_sim.episode import episode_streams
-from dualctrl_sim.estimators import make_estimator
+from dualctrl_sim.estimators.factory import make_estimator
 from dualctrl_sim.model import N_INPUT, reward_compiled
 from dualctrl_sim.observation import (
     belief_view,

@@ -14,7 +14,7 @@ from collections.abc import Callable, Collection
 import numpy as np
 
 from dualctrl_sim.episode_log import EpisodeLog, decide, interrupted, runaway_reason
-from dualctrl_sim.estimators import make_estimator
+from dualctrl_sim.estimators.factory import make_estimator
 from dualctrl_sim.interrupts import raise_if_received
 from dualctrl_sim.policies import PolicySetup
 from dualctrl_sim.results import EpisodeResult

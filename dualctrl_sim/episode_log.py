@@ -9,10 +9,10 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from dualctrl_sim.estimators.base import FilterStep, divergence_statistic
 from dualctrl_sim.model import N_HYPER, N_INPUT, N_STATE, reward_compiled
 from dualctrl_sim.results import EpisodeResult
 from dualctrl_sim.scenario import Scenario
-from dualctrl_sim.ukf import FilterStep, divergence_statistic
 from planners.base import GaussianBelief, Planner
 
 

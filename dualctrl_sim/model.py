@@ -132,6 +132,18 @@ class RewardWeights:
         return np.full(N_INPUT, self.input)
 
 
+def explosive(params: np.ndarray, dt: float, discretisation: str) -> bool:
+    """Whether true parameters (``[m, mu_v, J, rbx, rby]``, or rows of them: a world over
+    its steps) make the model's step explosive anywhere: the explicit step's velocity factor
+    ``1 - dt mu_v / m`` below -1, where velocities flip sign and grow (``euler`` and
+    ``authors``; ``zoh``'s ``e^(-dt mu_v / m)`` never is). Known from the truth alone,
+    before any filtering."""
+    if discretisation == "zoh":
+        return False
+    rows = np.atleast_2d(params)
+    return bool(np.any(1.0 - dt * rows[:, 1] / rows[:, 0] < -1.0))
+
+
 def discretisation_flag(name: str) -> int:
     """The kernels' flag (``EULER`` or ``ZOH``) of a discretisation named in ``DISCRETISATIONS``."""
     if name not in DISCRETISATIONS:

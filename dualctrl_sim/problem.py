@@ -13,8 +13,11 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-from dualctrl_sim.ekf import ekf_step
-from dualctrl_sim.iukf import iukf_step
+from dualctrl_sim.estimators.base import BEFORE, FilterModel, timing_flag
+from dualctrl_sim.estimators.ekf import ekf_step
+from dualctrl_sim.estimators.iukf import iukf_step
+from dualctrl_sim.estimators.sigma_points import cholesky_lower_into, factor_or_repair
+from dualctrl_sim.estimators.ukf import ukf_step
 from dualctrl_sim.model import (
     AUTHORS,
     N_HYPER,
@@ -32,14 +35,6 @@ from dualctrl_sim.model import (
 )
 from dualctrl_sim.noise import drift_into
 from dualctrl_sim.scenario import Scenario
-from dualctrl_sim.ukf import (
-    BEFORE,
-    FilterModel,
-    cholesky_lower_into,
-    factor_or_repair,
-    timing_flag,
-    ukf_step,
-)
 from planners.base import GaussianBelief, LinearL1Model, TreeModel
 
 

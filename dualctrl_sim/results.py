@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from dualctrl_sim.estimators.base import DIVERGENCE_SIGMAS
 from dualctrl_sim.model import (
     HYPERSTATE_NAMES,
     INPUT_NAMES,
@@ -26,7 +27,6 @@ from dualctrl_sim.model import (
     VY,
 )
 from dualctrl_sim.scenario import Scenario
-from dualctrl_sim.ukf import DIVERGENCE_SIGMAS
 
 VERSIONED = ("dualctrl", "numpy", "scipy", "numba", "osqp", "filterpy", "mujoco")
 

@@ -36,6 +36,8 @@ from dualctrl_sim.domains import (
     Vector,
     components,
 )
+from dualctrl_sim.estimators.base import BACKENDS, MEASUREMENT_TIMINGS, FilterModel, UKFSettings
+from dualctrl_sim.estimators.ukf import UKF
 from dualctrl_sim.model import (
     DISCRETISATIONS,
     INPUT_NAMES,
@@ -50,7 +52,6 @@ from dualctrl_sim.model import (
     RewardWeights,
     measured_channels,
 )
-from dualctrl_sim.ukf import BACKENDS, MEASUREMENT_TIMINGS, UKF, FilterModel, UKFSettings
 from planners.base import GaussianBelief
 from planners.dual_mpc import DualMPCSettings
 from planners.rollout import RolloutSettings
@@ -78,7 +79,7 @@ INITIAL_DRAWS = ("truth", "estimate")
 BOUND_FALLBACKS = ("last", "smallest")  # planners.bounding.FALLBACKS
 BELIEF_REWARDS = ("mean", "expected")
 MPC_SOLVERS = ("simplex", "osqp")
-ESTIMATORS = ("ukf", "iukf", "ekf", "pf")  # built by dualctrl_sim.estimators.make_estimator
+ESTIMATORS = ("ukf", "iukf", "ekf", "pf")  # built by dualctrl_sim.estimators.factory.make_estimator
 # An episode keeps (steps + 1) 11 x 11 covariances and more per step: this many steps
 # take about 100 MB, which every machine the benchmark runs on can hold.
 MAX_STEPS = 100_000

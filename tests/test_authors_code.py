@@ -11,6 +11,8 @@ from toy_problems import drift_to_zero
 
 from dualctrl_sim.domains import ConfigError
 from dualctrl_sim.episode import run_episode
+from dualctrl_sim.estimators.base import AFTER, BEFORE
+from dualctrl_sim.estimators.ukf import ukf_step
 from dualctrl_sim.model import (
     AUTHORS,
     EULER,
@@ -27,7 +29,6 @@ from dualctrl_sim.model import (
 from dualctrl_sim.policies import build_policy
 from dualctrl_sim.problem import BoxPushProblem, _simulated_observation
 from dualctrl_sim.scenario import Scenario, build_scenario, load_toml
-from dualctrl_sim.ukf import AFTER, BEFORE, ukf_step
 from planners.actions import uniform_actions
 from planners.base import GaussianBelief
 from planners.leaf_values import immediate_reward_value

@@ -10,17 +10,20 @@ import pytest
 from scipy.stats import chi2
 
 from dualctrl_sim.cli import main
+from dualctrl_sim.estimators.base import divergence_statistic
 from dualctrl_sim.experiments.consistency import (
     EstimatorEntry,
     FilterTrace,
     chi2_band,
     filter_episode,
     nees,
+    nees_tail_threshold,
     record_episode,
     summarise,
+    tails,
 )
+from dualctrl_sim.model import explosive
 from dualctrl_sim.scenario import Scenario
-from dualctrl_sim.ukf import divergence_statistic
 
 ROOT = __import__("pathlib").Path(__file__).parents[1]
 
@@ -79,6 +82,43 @@ def test_an_overconfident_filter_falls_outside_its_band():
     assert summary.anees_steps_in_band == 0.0
 
 
+def test_a_consistent_filters_tails_are_the_chi_square_tails():
+    traces = consistent_traces(np.random.default_rng(4), episodes=400, steps=50)  # 20,000 steps
+    t = tails("all", traces)
+    assert t.episodes == 400
+    expected = chi2.ppf([0.5, 0.9, 0.99], 11) / 11
+    np.testing.assert_allclose(t.quantiles, expected, rtol=0.05)
+    assert t.beyond[0] < 0.006 and t.beyond[1] == 0.0  # 0.27% and 5.7e-7 expected
+    assert nees_tail_threshold(3) == pytest.approx(chi2.isf(2.7e-3, 11), rel=1e-2)
+
+
+def test_the_tails_count_a_blown_up_step_beyond_and_a_failed_one_nowhere():
+    traces = consistent_traces(np.random.default_rng(5), episodes=2, steps=10)
+    traces[0].nees[5:] = np.nan  # failed at step 5
+    traces[1].nees[9] = np.inf  # blew up at the last step
+    t = tails("all", traces)
+    assert t.beyond[1] == pytest.approx(1 / 15)  # 15 steps counted, one beyond 5 sigma
+    assert math.isfinite(t.anees)
+
+
+def test_explosive_worlds_are_set_apart_in_the_tails():
+    traces = consistent_traces(np.random.default_rng(6), episodes=4, steps=10)
+    traces[3].nees *= 100.0  # the explosive world's filter runs away
+    summary = summarise("c", "e", traces, 9, 0.25, explosive=[False, False, False, True])
+    by = {t.worlds: t for t in summary.tails}
+    assert [by[w].episodes for w in ("all", "stable", "explosive")] == [4, 3, 1]
+    assert by["stable"].quantiles[2] < by["all"].quantiles[2] <= by["explosive"].quantiles[2]
+    assert tails("explosive", []).episodes == 0
+
+
+def test_a_world_is_explosive_where_its_explicit_step_is_unstable():
+    stable = np.array([1.0, 1.0, 1.0, 0.5, 0.5])
+    fast = np.array([0.0625, 3.0, 1.0, 0.5, 0.5])  # 1 - 0.1 * 3 / 0.0625 = -3.8
+    assert not explosive(stable, 0.1, "euler") and explosive(fast, 0.1, "euler")
+    assert explosive(np.stack([stable, fast]), 0.1, "authors")  # at any step
+    assert not explosive(fast, 0.1, "zoh")  # e^(-dt mu_v / m) is always in (0, 1)
+
+
 def test_nees_of_a_broken_belief_is_infinite_and_of_a_collapsed_one_huge():
     assert nees(np.array([np.nan, 0.0]), np.eye(2)) == math.inf
     assert nees(np.ones(2), np.zeros((2, 2))) > 1e11
@@ -106,8 +146,8 @@ def test_the_estimators_command_writes_its_report(tmp_path, capsys):
     out = tmp_path / "report"
     spec = ROOT / "configs" / "estimators_quick.toml"
     assert main(["estimators", str(spec), "--out", str(out), "--quiet"]) == 0
-    for name in ("report.md", "consistency.csv", "consistency_over_time.csv", "anees.png",
-                 "param_error.png"):  # fmt: skip
+    for name in ("report.md", "consistency.csv", "consistency_tails.csv",
+                 "consistency_over_time.csv", "anees.png", "param_error.png"):  # fmt: skip
         assert (out / name).stat().st_size > 0, name
     with (out / "consistency.csv").open() as fh:
         rows = list(csv.DictReader(fh))
@@ -116,7 +156,15 @@ def test_the_estimators_command_writes_its_report(tmp_path, capsys):
     }
     assert all(float(r["anees"]) > 0 for r in rows)
     text = (out / "report.md").read_text()
-    assert "## paper" in text and "| pf-small |" in text
+    assert "## paper" in text and "| pf-small |" in text and "steps beyond 5 sigma" in text
+    with (out / "consistency_tails.csv").open() as fh:
+        tail_rows = list(csv.DictReader(fh))
+    assert {r["worlds"] for r in tail_rows} == {"all", "stable", "explosive"}
+    for r in tail_rows:  # the stable and the explosive worlds make up all of them
+        if r["worlds"] == "all":
+            parts = [q for q in tail_rows if (q["condition"], q["estimator"]) ==
+                     (r["condition"], r["estimator"]) and q["worlds"] != "all"]  # fmt: skip
+            assert sum(int(q["episodes"]) for q in parts) == int(r["episodes"])
 
 
 @pytest.mark.parametrize(

@@ -12,14 +12,15 @@ import pytest
 # Compiles (and caches) the leaf kernels of the model and the filter on their own.
 LEAVES = """
 import numpy as np
-from dualctrl_sim import model, ukf
+from dualctrl_sim import model
+from dualctrl_sim.estimators import sigma_points
 xi, u, out = np.ones(11), np.ones(3), np.empty(11)
 model.f_trig_into(xi, u, 0.1, 1.0, 0.0, out)
 model.f_zoh_trig_into(xi, u, 0.1, 1.0, 0.0, out)
 model.f_authors_trig_into(xi, u, 0.1, 1.0, 0.0, out)
 model.h_trig_into(xi, u, 1.0, 0.0, np.empty(model.N_OBS))
 model.clip_parameters_into(xi, np.zeros(5), np.full(5, 3.0))
-ukf.cholesky_lower_into(np.eye(11), np.empty((11, 11)))
+sigma_points.cholesky_lower_into(np.eye(11), np.empty((11, 11)))
 """
 # An episode that steps the filter every step, printing its outcome to the last bit.
 EPISODE = """

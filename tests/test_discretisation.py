@@ -9,6 +9,8 @@ import pytest
 from test_ukf import random_problem
 
 from dualctrl_sim.episode import run_episode
+from dualctrl_sim.estimators.base import FilterModel
+from dualctrl_sim.estimators.ukf import UKF
 from dualctrl_sim.model import (
     EULER,
     N_STATE,
@@ -31,7 +33,6 @@ from dualctrl_sim.model import (
 from dualctrl_sim.policies import build_policy
 from dualctrl_sim.problem import BoxPushProblem
 from dualctrl_sim.scenario import Scenario
-from dualctrl_sim.ukf import UKF, FilterModel
 
 DT = 0.1
 VELOCITIES = [VX, VY, OM]

@@ -6,17 +6,18 @@ the filter and the tree together; every estimator is deterministic from the seed
 import numpy as np
 import pytest
 
-from dualctrl_sim.ekf import EKF
 from dualctrl_sim.episode import run_episode
-from dualctrl_sim.iukf import IteratedUKF
-from dualctrl_sim.jacobians import f_jacobian, h_jacobian
+from dualctrl_sim.estimators.base import FilterModel, UKFSettings
+from dualctrl_sim.estimators.ekf import EKF
+from dualctrl_sim.estimators.iukf import IteratedUKF
+from dualctrl_sim.estimators.jacobians import f_jacobian, h_jacobian
+from dualctrl_sim.estimators.pf import ParticleFilter
+from dualctrl_sim.estimators.ukf import UKF
 from dualctrl_sim.model import EULER, f_reference, h_compiled, h_reference, step_compiled
-from dualctrl_sim.pf import ParticleFilter
 from dualctrl_sim.policies import build_policy
 from dualctrl_sim.problem import BoxPushProblem, _simulated_observation, noise_size
 from dualctrl_sim.scenario import ESTIMATORS, Scenario
 from dualctrl_sim.truth import make_truth
-from dualctrl_sim.ukf import UKF, FilterModel, UKFSettings
 from planners.base import GaussianBelief
 
 DT = 0.1

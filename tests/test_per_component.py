@@ -12,7 +12,7 @@ import pytest
 
 from dualctrl_sim.env import make_env
 from dualctrl_sim.episode import episode_streams, run_episode
-from dualctrl_sim.estimators import make_estimator
+from dualctrl_sim.estimators.factory import make_estimator
 from dualctrl_sim.model import N_STATE
 from dualctrl_sim.policies import build_policy
 from dualctrl_sim.problem import BoxPushProblem

@@ -3,9 +3,10 @@
 import numpy as np
 import pytest
 
+from dualctrl_sim.estimators.base import FilterModel, divergence_statistic
+from dualctrl_sim.estimators.ukf import UKF
 from dualctrl_sim.model import f_reference, h_reference
 from dualctrl_sim.scenario import Scenario
-from dualctrl_sim.ukf import UKF, FilterModel, divergence_statistic
 from planners.base import GaussianBelief
 
 

@@ -41,7 +41,12 @@ import numpy as np
 from dualctrl_sim.domains import Real
 from dualctrl_sim.episode import episode_streams, run_episode
 from dualctrl_sim.episode_log import interrupted
-from dualctrl_sim.estimators import make_estimator
+from dualctrl_sim.estimators.base import (
+    DIVERGENCE_SIGMAS,
+    PD_REPAIR_ABSOLUTE_FLOOR,
+    divergence_statistic,
+)
+from dualctrl_sim.estimators.factory import make_estimator
 from dualctrl_sim.experiments.spec import (
     Condition,
     base_scenario,
@@ -53,10 +58,9 @@ from dualctrl_sim.experiments.spec import (
     read_string,
     read_table,
 )
-from dualctrl_sim.model import N_HYPER, N_STATE
+from dualctrl_sim.model import N_HYPER, N_STATE, explosive
 from dualctrl_sim.policies import POLICIES, build_policy
 from dualctrl_sim.scenario import ESTIMATORS, ConfigError, Scenario
-from dualctrl_sim.ukf import DIVERGENCE_SIGMAS, PD_REPAIR_ABSOLUTE_FLOOR, divergence_statistic
 from planners.base import GaussianBelief
 
 SECTION = "estimators"
@@ -223,6 +227,12 @@ class FilterTrace:
                    *(np.full(steps, np.nan) for _ in range(3)))  # fmt: skip
 
 
+def world_is_explosive(episode: RecordedEpisode) -> bool:
+    """Whether the episode's true parameters make its step explosive at any step."""
+    scenario = episode.scenario
+    return explosive(episode.truth[:, N_STATE:], scenario.dt, scenario.discretisation)
+
+
 def filter_episode(episode: RecordedEpisode, entry: EstimatorEntry) -> FilterTrace:
     """Run ``entry``'s estimator through ``episode`` from its prior."""
     scenario = episode.scenario.replace(**entry.overrides)
@@ -280,9 +290,62 @@ def chi2_band(dof: int, samples: int, confidence: float = 0.95) -> tuple[float, 
     return low / total, high / total
 
 
+# NEES beyond these many sigmas: the chi-square quantile (11 degrees of freedom) with the
+# two-sided Gaussian tail of that many sigmas above it (0.27% and 5.7e-7).
+TAIL_SIGMAS = (3, 5)
+NEES_QUANTILES = (0.5, 0.9, 0.99)
+WORLDS = ("all", "stable", "explosive")
+
+
+@dataclass(frozen=True)
+class Tails:
+    """The tail of one estimator's NEES over a set of worlds of one condition (see
+    ``tails``)."""
+
+    worlds: str
+    episodes: int
+    anees: float
+    quantiles: tuple[float, ...]  # NEES / 11 at NEES_QUANTILES
+    beyond: tuple[float, ...]  # the share of steps beyond each of TAIL_SIGMAS
+
+
+def nees_tail_threshold(sigmas: float, dof: int = N_HYPER) -> float:
+    """The NEES a consistent filter exceeds as rarely as a Gaussian exceeds ``sigmas``
+    standard deviations either way."""
+    from scipy.stats import chi2, norm
+
+    return float(chi2.isf(2.0 * norm.sf(sigmas), dof))
+
+
+def tails(worlds: str, traces: list[FilterTrace]) -> Tails:
+    """``traces``' NEES pooled over their episodes and steps: ANEES, the quantiles of NEES
+    / 11 and the share of steps beyond each tail threshold. A step whose NEES is infinite
+    (a filter that blew up) counts beyond every threshold; steps after a failure count
+    nowhere."""
+    if not traces:
+        return Tails(worlds, 0, math.nan, (math.nan,) * len(NEES_QUANTILES),
+                     (math.nan,) * len(TAIL_SIGMAS))  # fmt: skip
+    pooled = np.concatenate([t.nees for t in traces])
+    pooled = pooled[~np.isnan(pooled)]
+    finite = pooled[np.isfinite(pooled)]
+    if pooled.size == 0:
+        return Tails(worlds, len(traces), math.nan, (math.nan,) * len(NEES_QUANTILES),
+                     (math.nan,) * len(TAIL_SIGMAS))  # fmt: skip
+    return Tails(
+        worlds=worlds,
+        episodes=len(traces),
+        anees=float(np.mean(finite) / N_HYPER) if finite.size else math.inf,
+        quantiles=tuple(
+            float(q) / N_HYPER for q in np.quantile(pooled, NEES_QUANTILES, method="inverted_cdf")
+        ),
+        beyond=tuple(float(np.mean(pooled > nees_tail_threshold(k))) for k in TAIL_SIGMAS),
+    )
+
+
 @dataclass(frozen=True)
 class Summary:
-    """One estimator in one condition, over its episodes (see ``summarise``)."""
+    """One estimator in one condition, over its episodes (see ``summarise``); ``tails`` its
+    NEES tails over all worlds, the stable ones and the explosive ones (``WORLDS``)."""
 
     condition: str
     estimator: str
@@ -305,10 +368,16 @@ class Summary:
     anees_series: np.ndarray
     step_band: tuple[float, float]
     param_error_series: np.ndarray  # (steps,)
+    tails: tuple[Tails, ...] = ()
 
 
 def summarise(
-    condition: str, estimator: str, traces: list[FilterTrace], channels: int, band: float
+    condition: str,
+    estimator: str,
+    traces: list[FilterTrace],
+    channels: int,
+    band: float,
+    explosive: list[bool] | None = None,
 ) -> Summary:
     """Pool one estimator's traces of one condition.
 
@@ -324,7 +393,8 @@ def summarise(
     (at any step) and to steps. ``converged``: the share of episodes whose parameter error
     (2-norm) falls to ``band`` at some step; ``median_steps_to_converge`` the median step
     among them. A failed episode counts in ``failed`` and, from its failure on, nowhere
-    else."""
+    else. ``explosive`` marks each trace's world as explosive or not (``model.explosive``)
+    for the tails; none is where it is not given."""
     stack = {name: np.array([getattr(t, name) for t in traces]) for name in (
         "nees", "nis", "divergence", "seconds", "repairs", "ess")}  # fmt: skip
     errors = np.array([t.param_error for t in traces])
@@ -363,7 +433,18 @@ def summarise(
         anees_series=anees_series,
         step_band=step_band,
         param_error_series=np.nanmedian(norm, axis=0),
+        tails=_tails_by_worlds(traces, explosive or [False] * len(traces)),
     )
+
+
+def _tails_by_worlds(traces: list[FilterTrace], explosive: list[bool]) -> tuple[Tails, ...]:
+    """The tails over all worlds, the stable ones and the explosive ones."""
+    members = {
+        "all": traces,
+        "stable": [t for t, x in zip(traces, explosive, strict=True) if not x],
+        "explosive": [t for t, x in zip(traces, explosive, strict=True) if x],
+    }
+    return tuple(tails(worlds, members[worlds]) for worlds in WORLDS)
 
 
 def run_consistency(
@@ -374,16 +455,19 @@ def run_consistency(
     summaries = []
     for condition in spec.conditions:
         traces: dict[str, list[FilterTrace]] = {e.name: [] for e in spec.estimators}
+        explosive_worlds = []
         for trial in range(spec.episodes):
             seed = episode_seed(spec.seed, "", trial)
             episode = record_episode(condition.scenario.replace(seed=seed), spec.policy)
+            explosive_worlds.append(world_is_explosive(episode))
             for entry in spec.estimators:
                 traces[entry.name].append(filter_episode(episode, entry))
                 if progress is not None:
                     progress(1)
         channels = len(condition.scenario.channels)
+        band = spec.convergence_band
         summaries += [
-            summarise(condition.name, name, found, channels, spec.convergence_band)
+            summarise(condition.name, name, found, channels, band, explosive_worlds)
             for name, found in traces.items()
         ]
     return summaries

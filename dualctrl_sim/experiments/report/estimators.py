@@ -1,5 +1,6 @@
-"""The consistency report of ``dualctrl estimators``: a table per condition, the summaries
-as CSV, ANEES over time against its band, and the parameter error over time."""
+"""The consistency report of ``dualctrl estimators``: a table per condition and one of its
+NEES tails (all worlds, the stable ones, the explosive ones apart), the summaries and the
+tails as CSV, ANEES over time against its band, and the parameter error over time."""
 
 from __future__ import annotations
 
@@ -8,7 +9,13 @@ from pathlib import Path
 
 import numpy as np
 
-from dualctrl_sim.experiments.consistency import ConsistencySpec, Summary
+from dualctrl_sim.experiments.consistency import (
+    NEES_QUANTILES,
+    TAIL_SIGMAS,
+    ConsistencySpec,
+    Summary,
+    nees_tail_threshold,
+)
 from dualctrl_sim.experiments.report.base import (
     markdown_table,
     new_figure,
@@ -16,7 +23,7 @@ from dualctrl_sim.experiments.report.base import (
     save_png,
     write_csv,
 )
-from dualctrl_sim.model import PARAM_NAMES
+from dualctrl_sim.model import N_HYPER, PARAM_NAMES
 from dualctrl_sim.results import write_atomic
 
 CSV_HEADER = (
@@ -25,6 +32,11 @@ CSV_HEADER = (
     "diverged_episodes", "diverged_steps",
     *(f"final_median_abs_error_{p}" for p in PARAM_NAMES),
     "converged", "median_steps_to_converge", "us_per_step", "repairs_per_step", "median_ess",
+)  # fmt: skip
+TAILS_HEADER = (
+    "condition", "estimator", "worlds", "episodes", "anees",
+    *(f"nees_q{round(100 * q)}" for q in NEES_QUANTILES),
+    *(f"beyond_{k}_sigma" for k in TAIL_SIGMAS),
 )  # fmt: skip
 SERIES_HEADER = (
     "condition", "estimator", "step", "anees", "band_low", "band_high", "median_param_error",
@@ -38,6 +50,7 @@ def write_consistency_report(
     out.mkdir(parents=True, exist_ok=True)
     written = [
         write_csv(out / "consistency.csv", CSV_HEADER, [_csv_row(s) for s in summaries]),
+        write_csv(out / "consistency_tails.csv", TAILS_HEADER, _tails_rows(summaries)),
         write_csv(out / "consistency_over_time.csv", SERIES_HEADER, _series_rows(summaries)),
         _anees_figure(spec, summaries, out / "anees.png"),
         _param_figure(spec, summaries, out / "param_error.png"),
@@ -54,6 +67,22 @@ def _csv_row(s: Summary) -> list[object]:
         s.diverged_steps, *s.final_error, s.converged, s.median_steps_to_converge,
         s.us_per_step, s.repairs_per_step, s.median_ess,
     ]  # fmt: skip
+
+
+def _tails_rows(summaries: list[Summary]) -> list[list[object]]:
+    return [[s.condition, s.estimator, t.worlds, t.episodes, t.anees, *t.quantiles, *t.beyond]
+            for s in summaries for t in s.tails]  # fmt: skip
+
+
+def _tails_table(found: list[Summary]) -> str:
+    """Each estimator's NEES tails over each set of worlds that has episodes."""
+    header = ["estimator", "worlds", "episodes", "ANEES",
+              *(f"NEES/11 at {q:.0%}" for q in NEES_QUANTILES),
+              *(f"steps beyond {k} sigma" for k in TAIL_SIGMAS)]  # fmt: skip
+    rows = [[s.estimator, t.worlds, str(t.episodes), _number(t.anees),
+             *(_number(q) for q in t.quantiles), *(f"{b:.2%}" for b in t.beyond)]
+            for s in found for t in s.tails if t.episodes]  # fmt: skip
+    return markdown_table(header, rows)
 
 
 def _series_rows(summaries: list[Summary]) -> list[list[object]]:
@@ -88,9 +117,19 @@ def _markdown(spec: ConsistencySpec, summaries: list[Summary], command: str) -> 
         "*Converged*: episodes whose parameter error (2-norm) falls to "
         f"{spec.convergence_band:g}, and the median step it first does.",
         "",
+        "*Tails*, per condition: the NEES pooled over episodes and steps, its quantiles "
+        "(divided by 11: a consistent filter's are "
+        + ", ".join(f"{q / 11:.2f}" for q in _consistent_quantiles())
+        + ") and the share of steps beyond the NEES a consistent filter exceeds as rarely "
+        "as a Gaussian exceeds 3 and 5 sigma ("
+        + " and ".join(f"{nees_tail_threshold(k):.1f}" for k in TAIL_SIGMAS)
+        + ": 0.27% and 0.000057% of steps), over all worlds, the stable ones and apart the "
+        "explosive ones, whose true parameters make the explicit step's velocity factor "
+        "`1 - dt mu_v / m` fall below -1 at some step (known before any filtering).",
+        "",
         "Figures: `anees.png` (ANEES over time, the band shaded), `param_error.png` (the "
         "median parameter error over time). Tables: `consistency.csv`, "
-        "`consistency_over_time.csv`.",
+        "`consistency_tails.csv`, `consistency_over_time.csv`.",
         "",
     ]
     header = [
@@ -117,9 +156,18 @@ def _markdown(spec: ConsistencySpec, summaries: list[Summary], command: str) -> 
                 str(s.failed),
             ])  # fmt: skip
         changed = ", ".join(f"{k} = {v}" for k, v in condition.overrides.items()) or "the base"
+        found = [s for s in summaries if s.condition == condition.name]
         lines += [f"## {condition.name}", "", f"Settings: {changed}.", "",
-                  markdown_table(header, rows), ""]  # fmt: skip
+                  markdown_table(header, rows), "", "Tails:", "", _tails_table(found),
+                  ""]  # fmt: skip
     return "\n".join(lines)
+
+
+def _consistent_quantiles() -> list[float]:
+    """A consistent filter's NEES at ``NEES_QUANTILES``: chi-square with 11 degrees."""
+    from scipy.stats import chi2
+
+    return [float(chi2.ppf(q, N_HYPER)) for q in NEES_QUANTILES]
 
 
 def _panels(spec: ConsistencySpec):

@@ -1,10 +1,10 @@
 """The extended Kalman filter over the hyperstate: the paper's model linearised at the
-estimate by its analytic Jacobians (``dualctrl_sim.jacobians``; the Euler step only).
+estimate by its analytic Jacobians (``dualctrl_sim.estimators.jacobians``; the Euler step only).
 
 It keeps the UKF's conventions: ``f`` and ``h`` are evaluated with the parameters truncated
 to their bounds, the update's covariance is ``P - K S K^T``, and the result goes through the
 same truncation of the parameter means and repair of the covariance
-(``ukf.finalise_belief``). Measured after the step it predicts and then updates; measured
+(``sigma_points.finalise_belief``). Measured after the step it predicts and then updates; measured
 before, it updates the prior with ``h`` at the prior's mean and then predicts.
 """
 
@@ -13,17 +13,10 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from dualctrl_sim.jacobians import f_jacobian, h_jacobian
+from dualctrl_sim.estimators.base import AFTER, CompiledFilter, FilterModel, FilterStep
+from dualctrl_sim.estimators.jacobians import f_jacobian, h_jacobian
+from dualctrl_sim.estimators.sigma_points import finalise_belief, kalman_gain_update, matmul
 from dualctrl_sim.model import EULER, N_HYPER, clip_parameters_into, h_compiled, step_compiled
-from dualctrl_sim.ukf import (
-    AFTER,
-    CompiledFilter,
-    FilterModel,
-    FilterStep,
-    finalise_belief,
-    kalman_gain_update,
-    matmul,
-)
 from planners.base import GaussianBelief
 
 

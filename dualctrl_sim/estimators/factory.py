@@ -1,5 +1,5 @@
-"""The estimators of the hyperstate behind one interface, chosen by the scenario's
-``estimator`` field (docs/estimators.md).
+"""The scenario's estimator, chosen by its ``estimator`` field (docs/estimators.md), behind
+the one interface of ``base.Estimator``.
 
 An estimator is started on the episode's prior (``start(belief, rng)``; ``rng`` drives a
 particle filter) and then stepped with each input and the observation it produced
@@ -10,28 +10,12 @@ effective sample size.
 
 from __future__ import annotations
 
-from typing import Protocol
-
-import numpy as np
-
-from dualctrl_sim.ekf import EKF
-from dualctrl_sim.iukf import IteratedUKF
-from dualctrl_sim.pf import ParticleFilter
+from dualctrl_sim.estimators.base import Estimator
+from dualctrl_sim.estimators.ekf import EKF
+from dualctrl_sim.estimators.iukf import IteratedUKF
+from dualctrl_sim.estimators.pf import ParticleFilter
+from dualctrl_sim.estimators.ukf import UKF
 from dualctrl_sim.scenario import ESTIMATORS, Scenario
-from dualctrl_sim.ukf import UKF, FilterStep
-from planners.base import GaussianBelief
-
-
-class Estimator(Protocol):
-    """What the episode loop needs of an estimator."""
-
-    def start(self, belief: GaussianBelief, rng: np.random.Generator) -> None:
-        """Begin an episode at the prior ``belief``."""
-        ...
-
-    def step(self, belief: GaussianBelief, u: np.ndarray, z: np.ndarray) -> FilterStep:
-        """The belief after input ``u`` and the observation ``z`` it produced."""
-        ...
 
 
 def make_estimator(

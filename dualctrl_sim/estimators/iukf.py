@@ -22,17 +22,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from dualctrl_sim.model import (
-    EULER,
-    N_HYPER,
-    clip_parameters_into,
-    h_compiled,
-)
-from dualctrl_sim.ukf import (
-    AFTER,
-    CompiledFilter,
-    FilterModel,
-    FilterStep,
+from dualctrl_sim.estimators.base import AFTER, CompiledFilter, FilterModel, FilterStep
+from dualctrl_sim.estimators.sigma_points import (
     deviations_into,
     factor_or_repair,
     finalise_belief,
@@ -45,6 +36,12 @@ from dualctrl_sim.ukf import (
     symmetrise_into,
     weighted_mean,
     weighted_outer_into,
+)
+from dualctrl_sim.model import (
+    EULER,
+    N_HYPER,
+    clip_parameters_into,
+    h_compiled,
 )
 from planners.base import GaussianBelief
 

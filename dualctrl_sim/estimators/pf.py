@@ -25,17 +25,14 @@ import math
 import numpy as np
 from numba import njit
 
-from dualctrl_sim.model import clip_parameters_into, h_compiled, step_compiled
-from dualctrl_sim.noise import drift_into
-from dualctrl_sim.ukf import (
-    AFTER,
-    CompiledFilter,
-    FilterModel,
-    FilterStep,
+from dualctrl_sim.estimators.base import AFTER, CompiledFilter, FilterModel, FilterStep
+from dualctrl_sim.estimators.sigma_points import (
     cholesky_lower_into,
     factor_or_repair,
     finalise_belief,
 )
+from dualctrl_sim.model import clip_parameters_into, h_compiled, step_compiled
+from dualctrl_sim.noise import drift_into
 from planners.base import GaussianBelief
 
 N_RANDOM = 11 + 5  # standard normals per particle and step: process noise, Liu-West kernel
