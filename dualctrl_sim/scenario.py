@@ -36,7 +36,13 @@ from dualctrl_sim.domains import (
     Vector,
     components,
 )
-from dualctrl_sim.estimators.base import BACKENDS, MEASUREMENT_TIMINGS, FilterModel, UKFSettings
+from dualctrl_sim.estimators.base import (
+    BACKENDS,
+    MEASUREMENT_TIMINGS,
+    PF_PROPOSALS,
+    FilterModel,
+    UKFSettings,
+)
 from dualctrl_sim.estimators.ukf import UKF
 from dualctrl_sim.model import (
     DISCRETISATIONS,
@@ -296,6 +302,12 @@ class Scenario:
     pf_resample_threshold: float = setting(
         0.5, _UNIT, "pf: resample when the effective sample size falls below this share of N"
     )
+    pf_proposal: str = setting(
+        "bootstrap", Choice(PF_PROPOSALS),
+        "pf: how particles are drawn: from the model (bootstrap) or from the UKF's posterior "
+        "of a step from each particle (unscented: uses the measurement; measured after the "
+        "step only; about 10 us a particle)",
+    )  # fmt: skip
     reward_position: float = setting(
         REWARD_PRESETS["code"][0], _NON_NEGATIVE,
         "reward weight on |position| and |angle| (the authors' code: 50)",
@@ -889,6 +901,10 @@ def _validate(s: Scenario) -> None:
         raise ConfigError(
             "ukf_truncate_sigma_points = false is a setting of the compiled UKF (estimator "
             "'ukf', ukf_backend 'fast')"
+        )
+    if s.pf_proposal == "unscented" and s.measurement_timing != "after":
+        raise ConfigError(
+            "pf_proposal 'unscented' measures after the step only (measurement_timing 'after')"
         )
     if s.estimator == "ekf" and s.discretisation != "euler":
         raise ConfigError(

@@ -195,6 +195,11 @@ def test_bad_consistency_specs_are_one_line_and_exit_2(tmp_path, capsys, body, m
     [
         (["--set", "pf_particles=5"], "pf_particles"),
         (["--set", "pf_shrinkage=nan"], "pf_shrinkage"),
+        (["--set", "pf_proposal=optimal"], "pf_proposal"),
+        (
+            ["--set", "pf_proposal=unscented", "--measurement-timing", "before"],
+            "pf_proposal 'unscented' measures after the step only",
+        ),
         (["--set", "iukf_iterations=0"], "iukf_iterations"),
         (["--estimator", "ekf", "--discretisation", "zoh"], "Jacobians of the Euler step"),
         (["--ukf-backend", "filterpy", "--measurement-timing", "before"], "after the step only"),

@@ -117,6 +117,46 @@ def test_particle_filter_agrees_with_the_kalman_filter_within_its_monte_carlo_er
         np.testing.assert_allclose(np.diag(ours.cov)[:6], sd**2, rtol=0.15)
 
 
+def test_the_unscented_proposal_keeps_the_particles_where_the_bootstrap_ones_collapse():
+    """A precise measurement (R 1e-4 beside a process noise of 1e-2): the bootstrap cloud
+    falls outside the likelihood (ESS 1, the fit 13 standard deviations off), the unscented
+    proposal keeps most particles alive from the second step on and agrees with the Kalman
+    filter within its Monte Carlo error."""
+    model, prior_var = linear_model(prior_var=0.01, q=0.01, r=1e-4)
+    prior = linear_prior(prior_var)
+    inputs, observations = linear_run(model, prior, 5, seed=4)
+    filters = {kind: ParticleFilter(model, 2000, 0.98, 0.5, kind)
+               for kind in ("bootstrap", "unscented")}  # fmt: skip
+    beliefs = dict.fromkeys(filters, prior)
+    for pf in filters.values():
+        pf.start(prior, np.random.default_rng(11))
+    reference = prior
+    for t, (u, z) in enumerate(zip(inputs, observations, strict=True)):
+        reference = kalman_step(reference, u, z, model)
+        steps = {}
+        for kind, pf in filters.items():
+            steps[kind] = pf.step(beliefs[kind], u, z)
+            beliefs[kind] = steps[kind].belief
+        assert steps["bootstrap"].ess < 5
+        ours = steps["unscented"]
+        sd = np.sqrt(np.diag(reference.cov)[:6])
+        error = np.abs(ours.belief.mean[:6] - reference.mean[:6])
+        assert np.all(error < 5 * sd / np.sqrt(ours.ess))
+        if t > 0:  # the first step starts from the prior's draws, far wider than the posterior
+            assert ours.ess > 0.5 * 2000
+            np.testing.assert_allclose(np.diag(ours.belief.cov)[:6], sd**2, rtol=0.2)
+
+
+def test_the_unscented_proposal_runs_an_episode_deterministically_from_the_seed():
+    scenario = Scenario(estimator="pf", pf_proposal="unscented", steps=6, seed=3,
+                        pf_particles=100)  # fmt: skip
+    runs = [run_episode(scenario, build_policy("mpc", scenario)) for _ in range(2)]
+    np.testing.assert_array_equal(runs[0].belief_mean, runs[1].belief_mean)
+    assert np.all(np.isfinite(runs[0].belief_mean))
+    with pytest.raises(ValueError, match="after the step only"):
+        ParticleFilter(linear_model("before")[0], 10, 0.98, 0.5, "unscented")
+
+
 def test_the_undamped_iterated_ukf_with_one_iteration_is_the_ukf():
     scenario = Scenario()
     rng = np.random.default_rng(5)

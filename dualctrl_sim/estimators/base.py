@@ -21,6 +21,8 @@ PD_REPAIR_ABSOLUTE_FLOOR = 1e-12
 # The paper's divergence criterion: an eigen-rotated error beyond this many sigmas.
 DIVERGENCE_SIGMAS = 5.0
 BACKENDS = ("fast", "filterpy")
+# How the particle filter draws its particles (``pf.ParticleFilter``).
+PF_PROPOSALS = ("bootstrap", "unscented")
 # When the measurement is taken: of the state after the step (the paper) or before it (the
 # authors' code); a name's index is the flag the kernels take.
 MEASUREMENT_TIMINGS = ("after", "before")

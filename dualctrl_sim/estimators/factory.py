@@ -36,6 +36,7 @@ def make_estimator(
         return EKF(model)
     if kind == "pf":
         return ParticleFilter(
-            model, scenario.pf_particles, scenario.pf_shrinkage, scenario.pf_resample_threshold
-        )
+            model, scenario.pf_particles, scenario.pf_shrinkage, scenario.pf_resample_threshold,
+            scenario.pf_proposal,
+        )  # fmt: skip
     raise ValueError(f"unknown estimator {kind!r}; choose from {list(ESTIMATORS)}")

@@ -1,15 +1,25 @@
-"""A bootstrap particle filter over the hyperstate, with Liu-West regularisation of the
-parameters.
+"""A particle filter over the hyperstate, with Liu-West regularisation of the parameters:
+bootstrap, or with an unscented proposal that uses the measurement.
 
-Each particle is propagated by the model with the filter's process noise (parameters
-truncated, as the worlds do) and weighted by the Gaussian likelihood of the measured
-channels under the filter's R. When the effective sample size falls below a share of N
-the cloud is resampled (systematic resampling) and, because static-ish parameters would
-otherwise collapse onto a few values, the parameters are moved by Liu and West's kernel:
-``theta_i <- a theta_i + (1 - a) theta_bar + sqrt(1 - a^2) chol(V) eps`` with ``theta_bar``
-and ``V`` the cloud's weighted mean and covariance, which keeps both. Measured before the
-step, the particles are weighted by ``h`` of the state the input acted on and then
-propagated.
+Bootstrap (the default): each particle is propagated by the model with the filter's process
+noise (parameters truncated, as the worlds do) and weighted by the Gaussian likelihood of
+the measured channels under the filter's R. Unscented (measured after the step only): each
+particle is drawn from the UKF's posterior of a step taken from that particle alone (its
+prior a point, so the prediction's covariance is the process noise and the update is the
+measurement's), the locally optimal proposal ``p(x_t | x_t-1, z_t)`` in its unscented
+approximation, and weighted by likelihood times transition density over proposal density.
+Where the measurement is precise beside the process noise, the bootstrap cloud falls
+almost wholly outside the likelihood and its effective sample size collapses; the
+proposal puts the particles where the measurement says. It cannot move a parameter
+further than its process noise allows, so a posterior far narrower than the prior's
+particles still starves it (docs/estimators.md).
+
+When the effective sample size falls below a share of N the cloud is resampled
+(systematic resampling) and, because static-ish parameters would otherwise collapse onto a
+few values, the parameters are moved by Liu and West's kernel: ``theta_i <- a theta_i +
+(1 - a) theta_bar + sqrt(1 - a^2) chol(V) eps`` with ``theta_bar`` and ``V`` the cloud's
+weighted mean and covariance, which keeps both. Measured before the step (bootstrap only),
+the particles are weighted by ``h`` of the state the input acted on and then propagated.
 
 What the planners see is the cloud's Gaussian fit (weighted mean and covariance, the
 parameter means truncated and the covariance repaired like the UKF's). The filter keeps
@@ -25,17 +35,27 @@ import math
 import numpy as np
 from numba import njit
 
-from dualctrl_sim.estimators.base import AFTER, CompiledFilter, FilterModel, FilterStep
+from dualctrl_sim.estimators.base import (
+    AFTER,
+    PF_PROPOSALS,
+    CompiledFilter,
+    FilterModel,
+    FilterStep,
+)
 from dualctrl_sim.estimators.sigma_points import (
     cholesky_lower_into,
     factor_or_repair,
     finalise_belief,
 )
-from dualctrl_sim.model import clip_parameters_into, h_compiled, step_compiled
+from dualctrl_sim.estimators.ukf import ukf_step
+from dualctrl_sim.model import N_HYPER, clip_parameters_into, h_compiled, step_compiled
 from dualctrl_sim.noise import drift_into
 from planners.base import GaussianBelief
 
 N_RANDOM = 11 + 5  # standard normals per particle and step: process noise, Liu-West kernel
+# The unscented proposal's point prior, and the variance added to every component of the
+# transition density (a static parameter's is otherwise 0, and no draw would have density).
+POINT_VARIANCE = 1e-12
 
 
 @njit(cache=True, error_model="numpy")
@@ -69,6 +89,49 @@ def _propagate(
         nxt = step_compiled(particles[i], u, dt, discretisation)
         drift_into(nxt, std, normals[i, :11], lower, upper)
         particles[i] = nxt
+
+
+@njit(cache=True, error_model="numpy")
+def _propose(
+    particles: np.ndarray, u: np.ndarray, z: np.ndarray, dt: float, q: np.ndarray,
+    r: np.ndarray, wm: np.ndarray, wc: np.ndarray, gamma: float, lower: np.ndarray,
+    upper: np.ndarray, discretisation: int, channels: np.ndarray, normals: np.ndarray,
+    predicted: np.ndarray,
+) -> np.ndarray:  # fmt: skip
+    """Every particle replaced by a draw from its unscented proposal; the log of each draw's
+    transition density over its proposal density (normalisations included), and the
+    measurement predicted at each particle's transition mean into ``predicted``."""
+    n_p, n = particles.shape
+    point = np.eye(n) * POINT_VARIANCE
+    trans_var = np.empty(n)
+    log_norm = 0.0
+    for k in range(n):
+        trans_var[k] = q[k, k] + POINT_VARIANCE
+        log_norm -= 0.5 * math.log(trans_var[k])
+    chol = np.empty((n, n))
+    out = np.empty(n_p)
+    for i in range(n_p):
+        mean, cov, _, _ = ukf_step(particles[i], point, u, z, dt, q, r, wm, wc, gamma, lower,
+                                   upper, discretisation, channels, AFTER, True)  # fmt: skip
+        factor_or_repair(cov, chol)
+        draw = mean.copy()
+        log_q = 0.0
+        for a in range(n):
+            for b in range(a + 1):
+                draw[a] += chol[a, b] * normals[i, b]
+            log_q -= 0.5 * normals[i, a] * normals[i, a] + math.log(chol[a, a])
+        clip_parameters_into(draw, lower, upper)
+        moved = step_compiled(particles[i], u, dt, discretisation)
+        full = h_compiled(moved, u)
+        for k in range(channels.shape[0]):
+            predicted[i, k] = full[channels[k]]
+        log_p = log_norm
+        for a in range(n):
+            d = draw[a] - moved[a]
+            log_p -= 0.5 * d * d / trans_var[a]
+        particles[i] = draw
+        out[i] = log_p - log_q
+    return out
 
 
 @njit(cache=True, error_model="numpy")
@@ -160,6 +223,37 @@ def _resample_liu_west(
 
 
 @njit(cache=True, error_model="numpy")
+def upf_step(
+    particles: np.ndarray, log_weights: np.ndarray, u: np.ndarray, z: np.ndarray, dt: float,
+    q: np.ndarray, r: np.ndarray, wm: np.ndarray, wc: np.ndarray, gamma: float,
+    lower: np.ndarray, upper: np.ndarray, discretisation: int, channels: np.ndarray,
+    normals: np.ndarray, offset: float, shrinkage: float, threshold: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int, float, float]:  # fmt: skip
+    """``pf_step`` with the unscented proposal (measured after the step): the same
+    results."""
+    n_p = particles.shape[0]
+    r_diag = np.empty(z.shape[0])
+    for k in range(z.shape[0]):
+        r_diag[k] = r[k, k]
+    predicted = np.empty((n_p, z.shape[0]))
+    log_ratio = _propose(particles, u, z, dt, q, r, wm, wc, gamma, lower, upper,
+                         discretisation, channels, normals, predicted)  # fmt: skip
+    nis = _innovation_nis(predicted, np.exp(log_weights), z, r_diag)
+    log_lik = _log_likelihoods(particles, u, z, r_diag, channels, np.empty_like(predicted))
+    logw = log_weights + log_lik + log_ratio
+    top = logw.max()
+    weights = np.exp(logw - top)
+    weights /= weights.sum()
+    ess = 1.0 / np.sum(weights * weights)
+    fit_mean, fit_cov = _weighted_moments(particles, weights)
+    if ess < threshold * n_p:
+        particles = _resample_liu_west(particles, weights, offset, normals, shrinkage, lower, upper)
+        weights = np.full(n_p, 1.0 / n_p)
+    repairs = finalise_belief(fit_mean, fit_cov, lower, upper)
+    return particles, np.log(weights), fit_mean, fit_cov, repairs, ess, nis
+
+
+@njit(cache=True, error_model="numpy")
 def pf_step(
     particles: np.ndarray, log_weights: np.ndarray, u: np.ndarray, z: np.ndarray, dt: float,
     std: np.ndarray, r_diag: np.ndarray, lower: np.ndarray, upper: np.ndarray,
@@ -199,12 +293,21 @@ def pf_step(
 class ParticleFilter(CompiledFilter):
     """A particle filter of ``particles`` particles over the hyperstate, as ``model`` says,
     regularised by Liu-West's ``shrinkage`` and resampled below ``threshold`` times N
-    effective particles. Its randomness comes from the generator given to ``start``."""
+    effective particles, its particles drawn by ``proposal`` (one of ``PF_PROPOSALS``; the
+    unscented one measures after the step only). Its randomness comes from the generator
+    given to ``start``."""
 
     def __init__(
-        self, model: FilterModel, particles: int, shrinkage: float, threshold: float
-    ) -> None:
+        self, model: FilterModel, particles: int, shrinkage: float, threshold: float,
+        proposal: str = "bootstrap",
+    ) -> None:  # fmt: skip
         super().__init__(model)
+        if proposal not in PF_PROPOSALS:
+            raise ValueError(f"unknown proposal {proposal!r}; choose from {list(PF_PROPOSALS)}")
+        if proposal == "unscented" and self.timing != AFTER:
+            raise ValueError("the unscented proposal measures after the step only")
+        self.proposal = proposal
+        self.wm, self.wc, self.gamma = model.sigma_points.weights(N_HYPER)
         self.n_particles = int(particles)
         self.shrinkage = float(shrinkage)
         self.threshold = float(threshold)
@@ -237,12 +340,20 @@ class ParticleFilter(CompiledFilter):
             self._draw(belief)
         particles, log_weights = self._cloud
         normals = self._rng.standard_normal((self.n_particles, N_RANDOM))
-        particles, log_weights, mean, cov, repairs, ess, nis = pf_step(
-            particles, log_weights, np.asarray(u, dtype=float), np.asarray(z, dtype=float),
-            self.dt, self.std, self.r_diag, self.lower, self.upper, self.discretisation_flag,
-            self.channels, self.timing, normals, float(self._rng.random()), self.shrinkage,
-            self.threshold,
-        )  # fmt: skip
+        u, z = np.asarray(u, dtype=float), np.asarray(z, dtype=float)
+        offset = float(self._rng.random())
+        if self.proposal == "unscented":
+            particles, log_weights, mean, cov, repairs, ess, nis = upf_step(
+                particles, log_weights, u, z, self.dt, self.q, self.r, self.wm, self.wc,
+                self.gamma, self.lower, self.upper, self.discretisation_flag, self.channels,
+                normals, offset, self.shrinkage, self.threshold,
+            )  # fmt: skip
+        else:
+            particles, log_weights, mean, cov, repairs, ess, nis = pf_step(
+                particles, log_weights, u, z, self.dt, self.std, self.r_diag, self.lower,
+                self.upper, self.discretisation_flag, self.channels, self.timing, normals,
+                offset, self.shrinkage, self.threshold,
+            )  # fmt: skip
         if not np.all(np.isfinite(particles)):
             raise FloatingPointError("the particle filter's cloud is no longer finite")
         self._cloud = (particles, log_weights)

@@ -71,9 +71,8 @@ SECTION_KEYS = {
 # What a variant may set: the estimator and its own settings, never the world.
 ESTIMATOR_FIELDS = (
     "estimator", "iukf_iterations", "iukf_line_search", "iukf_project_bounds", "pf_particles",
-    "pf_shrinkage",
-    "pf_resample_threshold", "filter_meas_noise", "ukf_alpha", "ukf_beta", "ukf_kappa",
-    "ukf_backend", "ukf_truncate_sigma_points",
+    "pf_shrinkage", "pf_resample_threshold", "pf_proposal", "filter_meas_noise", "ukf_alpha",
+    "ukf_beta", "ukf_kappa", "ukf_backend", "ukf_truncate_sigma_points",
 )  # fmt: skip
 # The errors a failing estimator raises; an episode where one is raised counts as failed.
 ESTIMATOR_FAILURES = (FloatingPointError, ValueError, ZeroDivisionError, np.linalg.LinAlgError)
