@@ -321,15 +321,13 @@ def tails(worlds: str, traces: list[FilterTrace]) -> Tails:
     / 11 and the share of steps beyond each tail threshold. A step whose NEES is infinite
     (a filter that blew up) counts beyond every threshold; steps after a failure count
     nowhere."""
-    if not traces:
-        return Tails(worlds, 0, math.nan, (math.nan,) * len(NEES_QUANTILES),
-                     (math.nan,) * len(TAIL_SIGMAS))  # fmt: skip
-    pooled = np.concatenate([t.nees for t in traces])
+    pooled = np.concatenate([t.nees for t in traces]) if traces else np.empty(0)
     pooled = pooled[~np.isnan(pooled)]
     finite = pooled[np.isfinite(pooled)]
-    if pooled.size == 0:
-        return Tails(worlds, len(traces), math.nan, (math.nan,) * len(NEES_QUANTILES),
-                     (math.nan,) * len(TAIL_SIGMAS))  # fmt: skip
+    if pooled.size == 0:  # no world, or every step after a failure
+        nothing = math.nan
+        return Tails(worlds, len(traces), nothing, (nothing,) * len(NEES_QUANTILES),
+                     (nothing,) * len(TAIL_SIGMAS))  # fmt: skip
     return Tails(
         worlds=worlds,
         episodes=len(traces),
