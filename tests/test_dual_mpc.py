@@ -22,7 +22,7 @@ SEEDS = range(100, 130)  # dual MPC's defaults were not chosen on any of them
 def _dual(problem, **settings):
     base = mpc_mean_actions(1, 1, 5)
     value = mpc_plan_value(problem.model, 1, 1, 5, 0.95)
-    defaults = {"candidates": 8, "uniform": 3, "discount": 0.95}
+    defaults = {"candidates": 8, "uniform": 3, "discount": 0.95, "rollout_depth": 3}
     return DualMPCPlanner(problem.model, base, value, DualMPCSettings(**(defaults | settings)))
 
 

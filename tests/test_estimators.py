@@ -125,7 +125,7 @@ def test_the_unscented_proposal_keeps_the_particles_where_the_bootstrap_ones_col
     model, prior_var = linear_model(prior_var=0.01, q=0.01, r=1e-4)
     prior = linear_prior(prior_var)
     inputs, observations = linear_run(model, prior, 5, seed=4)
-    filters = {kind: ParticleFilter(model, 2000, 0.98, 0.5, kind)
+    filters = {kind: ParticleFilter(model, 1000, 0.98, 0.5, kind)
                for kind in ("bootstrap", "unscented")}  # fmt: skip
     beliefs = dict.fromkeys(filters, prior)
     for pf in filters.values():
@@ -143,7 +143,7 @@ def test_the_unscented_proposal_keeps_the_particles_where_the_bootstrap_ones_col
         error = np.abs(ours.belief.mean[:6] - reference.mean[:6])
         assert np.all(error < 5 * sd / np.sqrt(ours.ess))
         if t > 0:  # the first step starts from the prior's draws, far wider than the posterior
-            assert ours.ess > 0.5 * 2000
+            assert ours.ess > 0.5 * 1000
             np.testing.assert_allclose(np.diag(ours.belief.cov)[:6], sd**2, rtol=0.2)
 
 
