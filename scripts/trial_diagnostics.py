@@ -20,7 +20,7 @@ from concurrent.futures import ProcessPoolExecutor
 import numpy as np
 
 from dualctrl_sim.episode import run_episode
-from dualctrl_sim.experiments.spec import load_spec
+from dualctrl_sim.experiments.spec import EpisodeTask, load_spec
 from dualctrl_sim.model import N_STATE
 from dualctrl_sim.policies import build_policy
 from dualctrl_sim.scenario import ConfigError
@@ -29,11 +29,8 @@ OFFSET = [N_STATE + 3, N_STATE + 4]
 SD_STEPS = (5, 20)  # and the last
 
 
-def _episode(args: tuple[str, str, str, int]) -> tuple[str, int, dict[str, float]]:
+def _episode(task: EpisodeTask) -> tuple[str, int, dict[str, float]]:
     """One planner's one trial, and what it did."""
-    path, condition, planner, trial = args
-    task = next(t for t in load_spec(path).tasks()
-                if (t.condition, t.planner, t.trial) == (condition, planner, trial))  # fmt: skip
     result = run_episode(task.scenario, build_policy(task.policy, task.scenario))
     variance = result.belief_cov[:, OFFSET, OFFSET].mean(axis=1)
     sd = np.sqrt(variance)
@@ -45,7 +42,7 @@ def _episode(args: tuple[str, str, str, int]) -> tuple[str, int, dict[str, float
     }
     stats |= {f"offset sd after {k}": float(sd[min(k, sd.size - 1)]) for k in SD_STEPS}
     stats["offset sd at the end"] = float(sd[-1])
-    return planner, trial, stats
+    return task.planner, task.trial, stats
 
 
 def _stored(db: str, condition: str) -> dict[tuple[str, int], float]:
@@ -76,7 +73,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: condition {args.condition!r} or planners {unknown} not in the spec, "
               "or --workers below 1", file=sys.stderr)  # fmt: skip
         return 2
-    tasks = [(args.spec, args.condition, p, k) for p in planners for k in range(spec.trials)]
+    tasks = [t for t in spec.tasks() if t.condition == args.condition and t.planner in planners]
     try:
         with ProcessPoolExecutor(args.workers) as pool:
             done = list(pool.map(_episode, tasks))

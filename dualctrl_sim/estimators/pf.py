@@ -223,32 +223,43 @@ def _resample_liu_west(
 
 
 @njit(cache=True, error_model="numpy")
-def upf_step(
-    particles: np.ndarray, log_weights: np.ndarray, u: np.ndarray, z: np.ndarray, dt: float,
-    q: np.ndarray, r: np.ndarray, wm: np.ndarray, wc: np.ndarray, gamma: float,
-    lower: np.ndarray, upper: np.ndarray, discretisation: int, channels: np.ndarray,
-    normals: np.ndarray, offset: float, shrinkage: float, threshold: float,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int, float, float]:  # fmt: skip
-    """``pf_step`` with the unscented proposal (measured after the step): the same
-    results."""
+def _weigh(
+    particles: np.ndarray, logw: np.ndarray, normals: np.ndarray, offset: float,
+    shrinkage: float, threshold: float, lower: np.ndarray, upper: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float]:  # fmt: skip
+    """The cloud's normalised weights from their logs, its Gaussian fit and effective sample
+    size before any resampling, and the cloud and weights after resampling where the ESS
+    fell below ``threshold`` times N."""
     n_p = particles.shape[0]
-    r_diag = np.empty(z.shape[0])
-    for k in range(z.shape[0]):
-        r_diag[k] = r[k, k]
-    predicted = np.empty((n_p, z.shape[0]))
-    log_ratio = _propose(particles, u, z, dt, q, r, wm, wc, gamma, lower, upper,
-                         discretisation, channels, normals, predicted)  # fmt: skip
-    nis = _innovation_nis(predicted, np.exp(log_weights), z, r_diag)
-    log_lik = _log_likelihoods(particles, u, z, r_diag, channels, np.empty_like(predicted))
-    logw = log_weights + log_lik + log_ratio
-    top = logw.max()
-    weights = np.exp(logw - top)
+    weights = np.exp(logw - logw.max())
     weights /= weights.sum()
     ess = 1.0 / np.sum(weights * weights)
     fit_mean, fit_cov = _weighted_moments(particles, weights)
     if ess < threshold * n_p:
         particles = _resample_liu_west(particles, weights, offset, normals, shrinkage, lower, upper)
         weights = np.full(n_p, 1.0 / n_p)
+    return particles, weights, fit_mean, fit_cov, ess
+
+
+@njit(cache=True, error_model="numpy")
+def upf_step(
+    particles: np.ndarray, log_weights: np.ndarray, u: np.ndarray, z: np.ndarray, dt: float,
+    q: np.ndarray, r: np.ndarray, r_diag: np.ndarray, wm: np.ndarray, wc: np.ndarray,
+    gamma: float, lower: np.ndarray, upper: np.ndarray, discretisation: int,
+    channels: np.ndarray, normals: np.ndarray, offset: float, shrinkage: float,
+    threshold: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int, float, float]:  # fmt: skip
+    """``pf_step`` with the unscented proposal (measured after the step): the same
+    results."""
+    predicted = np.empty((particles.shape[0], z.shape[0]))
+    log_ratio = _propose(particles, u, z, dt, q, r, wm, wc, gamma, lower, upper,
+                         discretisation, channels, normals, predicted)  # fmt: skip
+    nis = _innovation_nis(predicted, np.exp(log_weights), z, r_diag)
+    log_lik = _log_likelihoods(particles, u, z, r_diag, channels, np.empty_like(predicted))
+    particles, weights, fit_mean, fit_cov, ess = _weigh(
+        particles, log_weights + log_lik + log_ratio, normals, offset, shrinkage, threshold,
+        lower, upper,
+    )  # fmt: skip
     repairs = finalise_belief(fit_mean, fit_cov, lower, upper)
     return particles, np.log(weights), fit_mean, fit_cov, repairs, ess, nis
 
@@ -266,23 +277,14 @@ def pf_step(
     parameter means truncated and the covariance repaired like the UKF's) and the fit's
     repairs, the effective sample size before any resampling and the normalised innovation
     squared."""
-    n_p = particles.shape[0]
-    nz = z.shape[0]
-    predicted = np.empty((n_p, nz))
+    predicted = np.empty((particles.shape[0], z.shape[0]))
     if timing == AFTER:
         _propagate(particles, u, dt, std, normals, lower, upper, discretisation)
-    prior_w = np.exp(log_weights)
     log_lik = _log_likelihoods(particles, u, z, r_diag, channels, predicted)
-    nis = _innovation_nis(predicted, prior_w, z, r_diag)
-    logw = log_weights + log_lik
-    top = logw.max()
-    weights = np.exp(logw - top)
-    weights /= weights.sum()
-    ess = 1.0 / np.sum(weights * weights)
-    fit_mean, fit_cov = _weighted_moments(particles, weights)
-    if ess < threshold * n_p:
-        particles = _resample_liu_west(particles, weights, offset, normals, shrinkage, lower, upper)
-        weights = np.full(n_p, 1.0 / n_p)
+    nis = _innovation_nis(predicted, np.exp(log_weights), z, r_diag)
+    particles, weights, fit_mean, fit_cov, ess = _weigh(
+        particles, log_weights + log_lik, normals, offset, shrinkage, threshold, lower, upper
+    )
     if timing != AFTER:
         _propagate(particles, u, dt, std, normals, lower, upper, discretisation)
         fit_mean, fit_cov = _weighted_moments(particles, weights)
@@ -344,9 +346,9 @@ class ParticleFilter(CompiledFilter):
         offset = float(self._rng.random())
         if self.proposal == "unscented":
             particles, log_weights, mean, cov, repairs, ess, nis = upf_step(
-                particles, log_weights, u, z, self.dt, self.q, self.r, self.wm, self.wc,
-                self.gamma, self.lower, self.upper, self.discretisation_flag, self.channels,
-                normals, offset, self.shrinkage, self.threshold,
+                particles, log_weights, u, z, self.dt, self.q, self.r, self.r_diag, self.wm,
+                self.wc, self.gamma, self.lower, self.upper, self.discretisation_flag,
+                self.channels, normals, offset, self.shrinkage, self.threshold,
             )  # fmt: skip
         else:
             particles, log_weights, mean, cov, repairs, ess, nis = pf_step(
